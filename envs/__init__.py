@@ -1,0 +1,1 @@
+"""FiberSheet-v0, the Gymnasium environment (issue: the env). Not built yet."""

@@ -1,0 +1,104 @@
+"""Sheet and relaxation settings: every physical number in one keyword-only dataclass, units in the names."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True, kw_only=True)
+class SheetSpec:
+    """The inflatable bilayer: a disc of voxels in three layers (paper §II.B, Voxelyze reference settings).
+
+    Voxel (i, j) is in the disc iff (i - c)^2 + (j - c)^2 < (n/2)^2 with c = (n - 1)/2.
+    Layer 0 is the bottom face, 1 the expanding middle layer, 2 the top face.
+    Poisson's ratio is 0 (as in the paper), so no volume coupling is modelled.
+    """
+
+    diameter_voxels: int = 50
+    voxel_size_m: float = 0.0028
+    passive_modulus_pa: float = 68_900.0
+    active_modulus_pa: float = 160_000.0
+    fiber_modulus_pa: float = 9_000_000.0
+    density_kg_m3: float = 1000.0
+    # Fractional growth of the middle voxels' nominal size, in all three directions, when fully inflated.
+    active_growth: float = 0.30
+
+    def __post_init__(self):
+        if not isinstance(self.diameter_voxels, int) or isinstance(self.diameter_voxels, bool):
+            raise ValueError(f"diameter_voxels must be an integer, got {self.diameter_voxels!r}")
+        if self.diameter_voxels < 3:
+            raise ValueError(f"diameter_voxels must be at least 3, got {self.diameter_voxels}")
+        for name in ("voxel_size_m", "passive_modulus_pa", "active_modulus_pa", "fiber_modulus_pa", "density_kg_m3"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        if not (math.isfinite(self.active_growth) and -0.5 < self.active_growth < 2.0):
+            raise ValueError(f"active_growth must be a finite fraction in (-0.5, 2), got {self.active_growth!r}")
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        return (self.diameter_voxels, self.diameter_voxels)
+
+    def same_grid(self, other: "SheetSpec") -> bool:
+        return self.diameter_voxels == other.diameter_voxels and self.voxel_size_m == other.voxel_size_m
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RelaxConfig:
+    """How the static equilibrium is found.
+
+    The default relaxation is FIRE (Bitzek et al. 2006) on stiffness-scaled masses: every voxel gets the
+    mass and inertia that give it the same critical time step, which is a diagonal preconditioner and
+    leaves the equilibrium unchanged. Time is therefore in scaled units (dt = 1 is half the stability limit).
+
+    A sheet is settled when, after the inflation ramp, its residual falls under ``tolerance``. The
+    residual is the largest step a voxel would take to balance its force or moment alone (|F|/k for
+    translation, |M|/k_rot for rotation), relative to the voxel size: a dimensionless displacement.
+    """
+
+    # "fire" (default) or "damped": plain explicit stepping with viscous damping, the Voxelyze-style baseline.
+    method: str = "fire"
+    max_steps: int = 30_000
+    # Inflation follows a half-cosine from 0 to full growth over this many steps, then is held.
+    ramp_steps: int = 500
+    tolerance: float = 1e-6
+    # The host looks at the per-sheet flags every this many steps (one device sync).
+    check_every: int = 250
+    dt_start: float = 0.25
+    dt_max: float = 1.0
+    dt_min: float = 0.02
+    fire_alpha_start: float = 0.1
+    fire_alpha_decay: float = 0.99
+    fire_dt_grow: float = 1.1
+    fire_dt_shrink: float = 0.5
+    fire_delay_steps: int = 5
+    # Fraction of the velocity removed each step by the "damped" method.
+    damping: float = 0.02
+    # A bond strained beyond this (as a fraction of its rest length) marks its sheet as diverged.
+    divergence_strain: float = 5.0
+
+    def __post_init__(self):
+        if self.method not in ("fire", "damped"):
+            raise ValueError(f"method must be 'fire' or 'damped', got {self.method!r}")
+        if not 0.0 <= self.damping < 1.0:
+            raise ValueError(f"damping must be in [0, 1), got {self.damping!r}")
+        positive_ints = ("max_steps", "ramp_steps", "check_every")
+        for name in positive_ints:
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.ramp_steps >= self.max_steps:
+            raise ValueError(f"ramp_steps ({self.ramp_steps}) must be below max_steps ({self.max_steps})")
+        for name in ("tolerance", "dt_start", "dt_max", "dt_min", "divergence_strain"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        if not self.dt_min <= self.dt_start <= self.dt_max:
+            raise ValueError("need dt_min <= dt_start <= dt_max")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
