@@ -1,0 +1,105 @@
+"""Fiber rasterization, the fiber JSON form and its validation."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sim import DesignError, FiberPattern, bresenham, hand_saddle, load_designs, material_map
+
+from .conftest import reference
+
+
+@pytest.mark.parametrize("line", [(0, 0, 7, 3), (7, 3, 0, 0), (2, 9, 4, 0), (4, 0, 2, 9), (5, 5, 5, 5),
+                                  (0, 4, 9, 4), (3, 0, 3, 8), (0, 0, 6, 6), (6, 0, 0, 6)])
+def test_bresenham_is_an_8_connected_line_with_both_endpoints(line):
+    x0, y0, x1, y1 = line
+    pts = bresenham(*line)
+    assert pts[0] == (x0, y0) and pts[-1] == (x1, y1)
+    assert len(pts) == max(abs(x1 - x0), abs(y1 - y0)) + 1
+    steps = np.abs(np.diff(np.array(pts), axis=0))
+    assert (steps.max(axis=1) == 1).all()
+    # Every point lies within half a pixel of the ideal line (measured across the major axis).
+    if (x0, y0) != (x1, y1):
+        for x, y in pts:
+            if abs(x1 - x0) >= abs(y1 - y0):
+                assert abs(y - (y0 + (y1 - y0) * (x - x0) / (x1 - x0))) <= 0.5 + 1e-9
+            else:
+                assert abs(x - (x0 + (x1 - x0) * (y - y0) / (y1 - y0))) <= 0.5 + 1e-9
+
+
+@pytest.mark.parametrize("name, n, run", [("hand_saddle", 50, "hand_saddle"), ("hand_saddle", 25, "hand_saddle_d25"),
+                                          ("no_fibers", 50, "no_fibers")])
+def test_rasterization_matches_voxelyze_material_maps(name, n, run):
+    from sim.fibers import resolve
+
+    ours = material_map(resolve(name, n), n)
+    assert (ours == reference(run, "material")).all()
+
+
+def test_hand_saddle_is_the_papers_design():
+    p = hand_saddle(50)
+    assert p.top == ((0, 12, 49, 12), (0, 25, 49, 25), (0, 37, 49, 37))
+    assert p.bottom == ((12, 0, 12, 49), (25, 0, 25, 49), (37, 0, 37, 49))
+    assert p.mask("top").sum() == 138 and p.mask("bottom").sum() == 138
+
+
+def test_json_round_trip_and_fiber_reference_file():
+    from .conftest import REFERENCE
+
+    p = hand_saddle(50)
+    assert FiberPattern.from_dict(json.loads(json.dumps(p.to_dict()))) == p
+    path = REFERENCE / "fibers.json"
+    if path.exists():
+        ref = json.loads(path.read_text())["hand_saddle"]
+        assert [list(f) for f in p.top] == ref["top_face_fibers_x0y0x1y1"]
+
+
+@pytest.mark.parametrize("design, message", [
+    ({"top": [[0, 0, 50, 3]]}, r"top fiber 0: endpoint \[0, 0, 50, 3\] is off the 50x50 grid"),
+    ({"top": [[0, 0, -1, 3]]}, "off the 50x50 grid"),
+    ({"bottom": [[1, 2, 3, 4], [1, 2.5, 3, 4]]}, r"bottom fiber 1: coordinate 2.5 is not an integer"),
+    ({"bottom": [[1, float("nan"), 3, 4]]}, "bottom fiber 0: coordinate nan is not finite"),
+    ({"top": [[1, 2, 3]]}, r"top fiber 0: a fiber is \[x0, y0, x1, y1\]"),
+    ({"top": [[1, 2, 3, 4, 5]]}, "top fiber 0: a fiber is"),
+    ({"top": [["a", 2, 3, 4]]}, "top fiber 0: coordinate 'a' is not a number"),
+    ({"top": [[True, 2, 3, 4]]}, "is not a number"),
+    ({"middle": []}, "unknown key"),
+    ({"top": "0 0 1 1"}, "'top' must be a list"),
+    ([1, 2], "a design is a dict"),
+])
+def test_bad_designs_get_a_clear_error_naming_the_fiber(design, message):
+    with pytest.raises(DesignError, match=message):
+        FiberPattern.from_dict(design)
+
+
+def test_load_designs_accepts_one_or_many_and_reports_bad_files(tmp_path):
+    one = tmp_path / "one.json"
+    one.write_text(json.dumps(hand_saddle().to_dict()))
+    assert load_designs(one) == [hand_saddle()]
+    many = tmp_path / "many.json"
+    many.write_text(json.dumps([hand_saddle().to_dict(), {"top": [], "bottom": []}]))
+    assert len(load_designs(many)) == 2
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    with pytest.raises(DesignError, match="not valid JSON"):
+        load_designs(broken)
+    with pytest.raises(DesignError, match="no such file"):
+        load_designs(tmp_path / "missing.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([hand_saddle().to_dict(), {"top": [[0, 0, 99, 0]]}]))
+    with pytest.raises(DesignError, match="bad.json design 1: top fiber 0"):
+        load_designs(bad)
+
+
+def test_mirror_and_swap():
+    p = FiberPattern(top=((1, 2, 10, 20),), bottom=((0, 0, 49, 49),))
+    assert p.mirrored_x(50) == FiberPattern(top=((48, 2, 39, 20),), bottom=((49, 0, 0, 49),))
+    assert p.swapped() == FiberPattern(top=p.bottom, bottom=p.top)
+    assert (p.mirrored_x(50).mask("top") == p.mask("top")[::-1]).all()
+
+
+def test_fibers_outside_the_disc_are_clipped():
+    corner = FiberPattern(top=((0, 0, 3, 0),))  # all four points lie outside the disc
+    assert corner.mask("top").sum() == 0
+    assert (material_map(corner, 50)[2] != 3).all()
