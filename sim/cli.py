@@ -62,6 +62,34 @@ def cmd_simulate(args) -> int:
     return 0 if result.converged.all() else 1
 
 
+QUICK = dict(diameter=25, population=10, generations=10, trials=1)
+PAPER = dict(diameter=50, population=20, generations=120, trials=3)
+
+
+def cmd_evolve(args) -> int:
+    from optim.ga import GAConfig
+    from optim.run import RunError, evolve
+    from sim.spec import RelaxConfig, SheetSpec
+    from sim.targets import TargetError
+
+    preset = QUICK if args.quick else PAPER
+    pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
+    k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
+    try:
+        ga = GAConfig(fibers_per_face=k, population=pick("population"), generations=pick("generations"),
+                      trials=pick("trials"), seed=args.seed)
+        spec = SheetSpec(diameter_voxels=pick("diameter"))
+        summary = evolve(args.out, args.target, ga, spec, RelaxConfig(max_steps=args.max_steps),
+                         _device(args.device), resume=args.resume)
+    except (RunError, TargetError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"best design: trial {summary['best_trial']}, simulation error {summary['best_error']:.2%} "
+          f"after {summary['evaluations']} simulated sheets")
+    print(f"results in {args.out}/ (best.json, heights.png, fibers.png, error.png, history.csv, tb/)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fibersheet", description="Inverse design of fiber-constrained pneumatic sheets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -73,6 +101,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--diameter", type=int, default=50, help="voxels across the disc (default 50)")
     p.add_argument("--max-steps", type=int, default=30_000, help="step cap per sheet (default 30000)")
     p.set_defaults(func=cmd_simulate)
+
+    e = sub.add_parser("evolve", help="evolve fiber designs for a target shape with the paper's GA")
+    e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")
+    e.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
+    e.add_argument("--population", type=int, help="individuals per generation (default 20)")
+    e.add_argument("--generations", type=int, help="generations, the initial one included (default 120)")
+    e.add_argument("--trials", type=int, help="independent trials run side by side (default 3)")
+    e.add_argument("--seed", type=int, default=0, help="seed of every trial's random stream (default 0)")
+    e.add_argument("--diameter", type=int, help="voxels across the disc (default 50)")
+    e.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    e.add_argument("--max-steps", type=int, default=30_000, help="simulator step cap per sheet")
+    e.add_argument("--out", type=Path, required=True, help="run folder")
+    e.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    e.add_argument("--quick", action="store_true",
+                   help="small budget (25-voxel sheet, population 10, 10 generations, 1 trial): about a minute on a CPU")
+    e.set_defaults(func=cmd_evolve)
     return parser
 
 

@@ -19,6 +19,8 @@ import numpy as np
 from .grid import disc_mask
 
 FACES = ("top", "bottom")
+# Keys a design may carry beside its fibers (as in best.json); anything else is a typo worth reporting.
+METADATA_KEYS = {"name", "error", "trial", "fibers_on_disc"}
 Fiber = tuple[int, int, int, int]
 
 
@@ -79,7 +81,7 @@ class FiberPattern:
             data = data.to_dict()
         if not isinstance(data, dict):
             raise DesignError(f"{name}: a design is a dict with 'top' and 'bottom' lists, got {type(data).__name__}")
-        unknown = set(data) - set(FACES) - {"name", "error"}
+        unknown = set(data) - set(FACES) - METADATA_KEYS
         if unknown:
             raise DesignError(f"{name}: unknown key(s) {sorted(unknown)}; expected 'top' and 'bottom'")
         faces = {}

@@ -1,0 +1,55 @@
+"""Score fiber genomes against a target with one batched simulator call."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim import FiberPattern, RelaxConfig, SheetSpec, simulate
+from sim.metrics import simulation_error
+
+TOP, BOTTOM = 0, 1
+
+
+def genome_to_pattern(genome: np.ndarray) -> FiberPattern:
+    """genome: int (2, k, 4): [face (0 top, 1 bottom), fiber, (x0, y0, x1, y1)]."""
+    g = np.asarray(genome, dtype=np.int64)
+    return FiberPattern(tuple(map(tuple, g[TOP].tolist())), tuple(map(tuple, g[BOTTOM].tolist())))
+
+
+@dataclass
+class Scores:
+    """errors: (M,), inf for a sheet that diverged; tops: (M, n, n) metres; converged, diverged: (M,)."""
+
+    errors: np.ndarray
+    tops: np.ndarray
+    converged: np.ndarray
+    diverged: np.ndarray
+
+
+class Evaluator:
+    """Simulates genomes against one target; counts every sheet it simulates."""
+
+    def __init__(self, target: np.ndarray, spec: SheetSpec, config: RelaxConfig = RelaxConfig(),
+                 device: str = "cpu"):
+        self.target = target
+        self.spec = spec
+        self.config = config
+        self.device = device
+        self.evaluations = 0
+
+    def __call__(self, genomes: np.ndarray) -> Scores:
+        genomes = np.asarray(genomes)
+        n = self.spec.diameter_voxels
+        if len(genomes) == 0:
+            empty = np.zeros(0)
+            return Scores(empty, np.zeros((0, n, n)), empty.astype(bool), empty.astype(bool))
+        result = simulate([genome_to_pattern(g) for g in genomes], spec=self.spec, config=self.config,
+                          device=self.device)
+        self.evaluations += len(genomes)
+        errors = np.full(len(genomes), np.inf)
+        ok = ~result.diverged
+        if ok.any():
+            errors[ok] = simulation_error(result.top[ok], self.target)
+        return Scores(errors, result.top, result.converged, result.diverged)

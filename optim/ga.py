@@ -1,0 +1,148 @@
+"""The paper's genetic algorithm (§II.D): elitism of one, two-way tournaments, one endpoint mutation.
+
+Trials run in lockstep so one simulator call holds every trial's new individuals, but each trial draws
+from its own seed stream (``SeedSequence(seed).spawn``), so a trial's result does not depend on how
+many trials run beside it. Fibers whose pixels all fall outside the disc stay in the genome as inert
+fibers (no voxel changes); mutation can later bring them back onto the sheet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .evaluate import Evaluator
+
+
+@dataclass(frozen=True, kw_only=True)
+class GAConfig:
+    fibers_per_face: int = 5
+    population: int = 20
+    generations: int = 120
+    trials: int = 1
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("fibers_per_face", "population", "generations", "trials"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.population < 2:
+            raise ValueError(f"population must be at least 2 (one elite and one offspring), got {self.population}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def trial_rngs(seed: int, trials: int) -> list[np.random.Generator]:
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(trials)]
+
+
+def random_genomes(rng: np.random.Generator, count: int, k: int, n: int) -> np.ndarray:
+    """int (count, 2, k, 4): endpoints uniform over the whole n x n grid."""
+    return rng.integers(0, n, size=(count, 2, k, 4))
+
+
+def mutate(rng: np.random.Generator, genome: np.ndarray, n: int) -> np.ndarray:
+    """Copy of genome with one of its 4k endpoints redrawn uniformly over the grid."""
+    child = genome.copy()
+    face, fiber, end = rng.integers(0, 2), rng.integers(0, genome.shape[1]), rng.integers(0, 2)
+    child[face, fiber, 2 * end: 2 * end + 2] = rng.integers(0, n, size=2)
+    return child
+
+
+def tournament(rng: np.random.Generator, errors: np.ndarray) -> int:
+    """Two-way tournament with replacement: the index of the lower error of two uniform draws."""
+    a, b = rng.integers(0, len(errors), size=2)
+    return int(a if errors[a] <= errors[b] else b)
+
+
+def next_generation(rng, population, errors, n):
+    """The elite (lowest error, first on ties) unchanged at index 0, then p - 1 mutated tournament winners."""
+    elite = int(np.argmin(errors))
+    children = [mutate(rng, population[tournament(rng, errors)], n) for _ in range(len(population) - 1)]
+    return elite, np.concatenate([population[elite][None], np.stack(children)])
+
+
+@dataclass
+class GAState:
+    """Everything needed to resume: populations (T, p, 2, k, 4), errors (T, p), tops (T, p, n, n),
+    RNG states, the generation just finished, the history, and each trial's memo of evaluated genomes."""
+
+    generation: int
+    population: np.ndarray
+    errors: np.ndarray
+    tops: np.ndarray
+    rngs: list
+    history: list
+    memo: list
+    evaluations: int
+
+
+def _key(genome: np.ndarray) -> bytes:
+    return np.ascontiguousarray(genome, dtype=np.int16).tobytes()
+
+
+def memo_to_arrays(memo: dict, shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    keys = np.array([np.frombuffer(k, dtype=np.int16).reshape(shape) for k in memo]).reshape((-1,) + tuple(shape))
+    errors = np.array([v[0] for v in memo.values()], dtype=np.float64)
+    tops = np.array([v[1] for v in memo.values()], dtype=np.float32)
+    return keys, errors, tops
+
+
+def memo_from_arrays(keys, errors, tops) -> dict:
+    return {_key(k): (float(e), t.astype(np.float64)) for k, e, t in zip(keys, errors, tops)}
+
+
+def evaluate_new(state_memo, genomes_per_trial, evaluator: Evaluator, n):
+    """Errors and tops for each trial's genomes, simulating only genomes never evaluated before
+    (elites, repeats), all trials' new ones in one batch."""
+    todo, where = [], []
+    for t, genomes in enumerate(genomes_per_trial):
+        for k, g in enumerate(genomes):
+            if _key(g) not in state_memo[t]:
+                todo.append(g)
+                where.append((t, k))
+    scores = evaluator(np.array(todo) if todo else np.zeros((0,)))
+    for (t, k), err, top in zip(where, scores.errors, scores.tops):
+        state_memo[t][_key(genomes_per_trial[t][k])] = (float(err), top)
+    errors = np.array([[state_memo[t][_key(g)][0] for g in genomes] for t, genomes in enumerate(genomes_per_trial)])
+    tops = np.array([[state_memo[t][_key(g)][1] for g in genomes] for t, genomes in enumerate(genomes_per_trial)])
+    return errors, tops, len(todo)
+
+
+def start(config: GAConfig, evaluator: Evaluator) -> GAState:
+    n = evaluator.spec.diameter_voxels
+    rngs = trial_rngs(config.seed, config.trials)
+    population = np.stack([random_genomes(r, config.population, config.fibers_per_face, n) for r in rngs])
+    memo = [dict() for _ in rngs]
+    errors, tops, new = evaluate_new(memo, population, evaluator, n)
+    state = GAState(0, population, errors, tops, rngs, [], memo, new)
+    _record(state)
+    return state
+
+
+def step(state: GAState, evaluator: Evaluator) -> GAState:
+    """Advance every trial by one generation."""
+    n = evaluator.spec.diameter_voxels
+    population = np.stack([next_generation(r, p, e, n)[1]
+                           for r, p, e in zip(state.rngs, state.population, state.errors)])
+    errors, tops, new = evaluate_new(state.memo, population, evaluator, n)
+    state.generation += 1
+    state.population, state.errors, state.tops = population, errors, tops
+    state.evaluations += new
+    _record(state)
+    return state
+
+
+def _record(state: GAState):
+    for t in range(len(state.population)):
+        finite = state.errors[t][np.isfinite(state.errors[t])]
+        state.history.append({
+            "trial": t, "generation": state.generation, "best_error": float(state.errors[t].min()),
+            "mean_error": float(finite.mean()) if len(finite) else float("inf"),
+            "evaluations": state.evaluations,
+        })

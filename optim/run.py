@@ -1,0 +1,166 @@
+"""``fibersheet evolve``: a GA run with a run folder, per-generation checkpoints and resume.
+
+Run folder:
+    config.json          every setting, the seed, the package version, the device
+    status.json          "running" (resume with --resume) or "complete"
+    checkpoint.npz       the state after the last finished generation
+    history.csv/.json    per trial and generation: best and mean error, evaluations so far
+    best.json            each trial's best design (fiber JSON form) with its error
+    best_heights.npz     target and each trial's best top-face heights, metres
+    fibers.png, heights.png, error.png, tb/ (TensorBoard scalars)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import numpy as np
+
+from sim import RelaxConfig, SheetSpec
+from sim.targets import load_target
+
+from . import plots
+from .evaluate import Evaluator, genome_to_pattern
+from .ga import GAConfig, GAState, memo_from_arrays, memo_to_arrays, start, step
+from .tb import ScalarWriter
+
+
+class RunError(ValueError):
+    """A run folder or setting that cannot be used; the message says why and what to do."""
+
+
+def package_version() -> str:
+    try:
+        return version("fibersheet")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def save_checkpoint(path: Path, state: GAState):
+    arrays = dict(generation=state.generation, population=state.population, errors=state.errors,
+                  tops=state.tops.astype(np.float32), evaluations=state.evaluations,
+                  rngs=json.dumps([r.bit_generator.state for r in state.rngs]),
+                  history=json.dumps(state.history))
+    shape = state.population.shape[2:]
+    for t, memo in enumerate(state.memo):
+        arrays[f"memo{t}_keys"], arrays[f"memo{t}_errors"], arrays[f"memo{t}_tops"] = memo_to_arrays(memo, shape)
+    tmp = path.with_name(path.stem + ".partial.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)  # atomic: a kill leaves the previous checkpoint or the new one, never half of one
+
+
+def load_checkpoint(path: Path) -> GAState:
+    with np.load(path, allow_pickle=False) as data:
+        rngs = []
+        for s in json.loads(str(data["rngs"])):
+            rng = np.random.default_rng()
+            rng.bit_generator.state = s
+            rngs.append(rng)
+        memo = [memo_from_arrays(data[f"memo{t}_keys"], data[f"memo{t}_errors"], data[f"memo{t}_tops"])
+                for t in range(len(rngs))]
+        return GAState(int(data["generation"]), data["population"], data["errors"],
+                       data["tops"].astype(np.float64), rngs, json.loads(str(data["history"])), memo,
+                       int(data["evaluations"]))
+
+
+def _write_json(path: Path, obj):
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def evolve(out: Path, target: str, ga: GAConfig, spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
+           device: str = "cpu", resume: bool = False, progress: bool = True) -> dict:
+    """Run (or resume) the GA; returns the summary written to best.json."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    checkpoint = out / "checkpoint.npz"
+    settings = {"target": str(target), "sheet": spec.to_dict(), "ga": ga.to_dict(), "relax": relax.to_dict(),
+                "device": device, "version": package_version()}
+    if resume:
+        if not checkpoint.exists():
+            raise RunError(f"{out}: nothing to resume (no checkpoint.npz); start without --resume")
+        saved = json.loads((out / "config.json").read_text())
+        diff = [k for k in ("target", "sheet", "ga", "relax") if saved.get(k) != settings[k]]
+        if diff:
+            raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started with")
+    elif out.exists() and any(out.iterdir()):
+        raise RunError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+
+    target_map = load_target(target, spec, relax, device)  # validated before anything is written
+    evaluator = Evaluator(target_map, spec, relax, device)
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        _write_json(out / "config.json", settings)
+    _write_json(out / "status.json", {"state": "running", "note": "interrupted runs continue with --resume"})
+    writer = ScalarWriter(out / "tb")
+
+    def log(state):
+        for t in range(ga.trials):
+            row = state.history[-ga.trials + t]
+            writer.add_scalar(f"trial{t}/best_error", row["best_error"], state.generation)
+            writer.add_scalar(f"trial{t}/mean_error", row["mean_error"], state.generation)
+        writer.add_scalar("all/best_error", state.errors.min(), state.generation)
+        writer.add_scalar("all/evaluations", state.evaluations, state.generation)
+
+    if resume:
+        state = load_checkpoint(checkpoint)
+        evaluator.evaluations = state.evaluations
+    else:
+        state = start(ga, evaluator)
+        save_checkpoint(checkpoint, state)
+        log(state)
+    with tqdm(total=ga.generations, initial=state.generation + 1, desc="generations", unit="gen",
+              disable=not progress) as bar:
+        bar.set_postfix(best=f"{state.errors.min():.2%}")
+        while state.generation + 1 < ga.generations:
+            state = step(state, evaluator)
+            save_checkpoint(checkpoint, state)
+            log(state)
+            bar.update(1)
+            bar.set_postfix(best=f"{state.errors.min():.2%}")
+    writer.close()
+    summary = write_results(out, state, target_map, spec, ga)
+    _write_json(out / "status.json", {"state": "complete", "generations": ga.generations})
+    return summary
+
+
+def write_results(out: Path, state: GAState, target_map, spec: SheetSpec, ga: GAConfig) -> dict:
+    _write_json(out / "history.json", state.history)
+    with open(out / "history.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(state.history[0]))
+        w.writeheader()
+        w.writerows(state.history)
+    best_idx = state.errors.argmin(axis=1)
+    patterns = [genome_to_pattern(state.population[t, k]) for t, k in enumerate(best_idx)]
+    designs = []
+    for t, (k, pattern) in enumerate(zip(best_idx, patterns)):
+        effective = {f: sum(1 for f_ in getattr(pattern, f) if _on_disc(f_, spec.diameter_voxels)) for f in ("top", "bottom")}
+        designs.append({"trial": t, "error": float(state.errors[t, k]), **pattern.to_dict(),
+                        "fibers_on_disc": effective})
+    overall = int(np.argmin([d["error"] for d in designs]))
+    summary = {"best_trial": overall, "best_error": designs[overall]["error"], "evaluations": state.evaluations,
+               "generations": state.generation + 1, "designs": designs}
+    _write_json(out / "best.json", summary)
+    tops = np.stack([state.tops[t, k] for t, k in enumerate(best_idx)])
+    np.savez_compressed(out / "best_heights.npz", target=target_map, heights=tops,
+                        errors=np.array([d["error"] for d in designs]))
+    titles = [f"trial {t} ({d['error']:.2%})" for t, d in enumerate(designs)]
+    n = spec.diameter_voxels
+    plots.fiber_layouts(out / "fibers.png", patterns, n, titles)
+    plots.height_comparison(out / "heights.png", target_map, tops, patterns, titles)
+    gens = sorted({row["generation"] for row in state.history})
+    best = np.array([[row["best_error"] for row in state.history if row["trial"] == t] for t in range(ga.trials)])
+    plots.error_curve(out / "error.png", gens, best)
+    return summary
+
+
+def _on_disc(fiber, n) -> bool:
+    from sim.fibers import FiberPattern
+
+    return bool(FiberPattern(top=(tuple(fiber),)).mask("top", n).any())

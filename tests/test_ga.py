@@ -1,0 +1,181 @@
+"""The paper's GA: operators, determinism, trial independence, checkpoint/resume, the CLI run folder."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from optim.evaluate import Evaluator, genome_to_pattern
+from optim.ga import GAConfig, mutate, next_generation, start, step, tournament, trial_rngs
+from sim import SheetSpec, simulate
+from sim.metrics import simulation_error
+from sim.targets import saddle
+
+TINY = SheetSpec(diameter_voxels=15)
+
+
+@pytest.fixture(scope="module")
+def evaluator():
+    return Evaluator(saddle(TINY), TINY)
+
+
+def test_mutation_changes_exactly_one_endpoint_on_the_grid():
+    rng = np.random.default_rng(0)
+    genome = rng.integers(0, 50, size=(2, 5, 4))
+    changed = 0
+    for _ in range(200):
+        child = mutate(rng, genome, 50)
+        diff = (child != genome).reshape(2, 5, 2, 2).any(axis=-1)  # per endpoint
+        assert diff.sum() <= 1  # a redraw may land on the same point
+        changed += diff.sum()
+        assert child.min() >= 0 and child.max() < 50
+    assert changed > 190
+
+
+def test_tournament_picks_the_better_of_two():
+    errors = np.array([0.5, 0.1, 0.9, 0.3])
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        state = rng.bit_generator.state
+        rng.bit_generator.state = state
+        draw = np.random.default_rng()
+        draw.bit_generator.state = state
+        a, b = draw.integers(0, 4, size=2)
+        assert tournament(rng, errors) == (a if errors[a] <= errors[b] else b)
+
+
+def test_elite_survives_unchanged_and_best_never_worsens(evaluator):
+    state = start(GAConfig(fibers_per_face=2, population=5, generations=4, trials=2, seed=1), evaluator)
+    best = state.errors.min(axis=1)
+    for _ in range(3):
+        elite_genomes = [p[np.argmin(e)].copy() for p, e in zip(state.population, state.errors)]
+        before = state.evaluations
+        state = step(state, evaluator)
+        for t in range(2):
+            assert (state.population[t, 0] == elite_genomes[t]).all()
+        assert (state.errors.min(axis=1) <= best).all()
+        best = state.errors.min(axis=1)
+        assert state.evaluations - before <= 2 * 4  # the elites are not simulated again
+
+
+def test_errors_are_the_simulators(evaluator):
+    state = start(GAConfig(fibers_per_face=2, population=3, generations=1, seed=5), evaluator)
+    genome = state.population[0, 1]
+    direct = simulate(genome_to_pattern(genome), spec=TINY)
+    assert state.errors[0, 1] == pytest.approx(simulation_error(direct.top[0], evaluator.target))
+
+
+def test_fibers_off_the_disc_are_inert(evaluator):
+    """A fiber whose pixels all miss the disc stays in the genome and changes nothing."""
+    with_corner = np.array([[[0, 7, 14, 7], [0, 0, 1, 0]], [[7, 0, 7, 14], [14, 14, 14, 13]]])
+    without = np.array([[[0, 7, 14, 7]], [[7, 0, 7, 14]]])
+    a, b = evaluator(with_corner[None]), evaluator(without[None])
+    assert a.errors[0] == b.errors[0]
+    np.testing.assert_array_equal(a.tops[0], b.tops[0])
+
+
+def test_same_seed_same_history_and_trials_are_independent(evaluator):
+    cfg = dict(fibers_per_face=2, population=4, generations=3, seed=11)
+
+    def run(trials):
+        state = start(GAConfig(trials=trials, **cfg), evaluator)
+        while state.generation + 1 < 3:
+            state = step(state, evaluator)
+        return state
+
+    one, again, three = run(1), run(1), run(3)
+    assert one.history == again.history
+    np.testing.assert_array_equal(one.population[0], three.population[0])
+    np.testing.assert_array_equal(one.errors[0], three.errors[0])
+    assert not (three.population[1] == three.population[0]).all()
+
+
+def test_bad_settings_are_clear_errors():
+    with pytest.raises(ValueError, match="population must be a positive integer"):
+        GAConfig(population=0)
+    with pytest.raises(ValueError, match="fibers_per_face must be a positive integer"):
+        GAConfig(fibers_per_face=0)
+    with pytest.raises(ValueError, match="population must be at least 2"):
+        GAConfig(population=1)
+
+
+def cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, timeout=900, **kw)
+
+
+SMALL_RUN = ["evolve", "--diameter", "15", "--population", "5", "--generations", "10", "--trials", "2",
+             "--fibers-per-face", "2", "--seed", "4"]
+
+
+def test_kill_and_resume_gives_the_uninterrupted_result(tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    assert cli(*SMALL_RUN, "--out", str(whole)).returncode == 0
+    proc = subprocess.Popen([sys.executable, "-m", "sim.cli", *SMALL_RUN, "--out", str(killed)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    generation = -1
+    while time.time() < deadline and generation < 3:
+        time.sleep(0.05)
+        try:
+            with np.load(killed / "checkpoint.npz") as data:
+                generation = int(data["generation"])
+        except (OSError, KeyError, ValueError, EOFError):
+            pass
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert 3 <= generation < 9, "the run should be killed part-way"
+    assert json.loads((killed / "status.json").read_text())["state"] == "running"
+    resumed = cli(*SMALL_RUN, "--out", str(killed), "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    for name in ("best.json", "history.json"):
+        assert json.loads((killed / name).read_text()) == json.loads((whole / name).read_text())
+
+
+def test_quick_preset_writes_the_whole_run_folder(tmp_path):
+    out = tmp_path / "run"
+    proc = cli("evolve", "--quick", "--generations", "3", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "simulation error" in proc.stdout and str(out) in proc.stdout
+    config = json.loads((out / "config.json").read_text())
+    assert config["ga"]["population"] == 10 and config["sheet"]["diameter_voxels"] == 25 and config["device"] == "cpu"
+    assert json.loads((out / "status.json").read_text())["state"] == "complete"
+    best = json.loads((out / "best.json").read_text())
+    assert len(best["designs"]) == 1 and len(best["designs"][0]["top"]) == 5
+    assert best["best_error"] == pytest.approx(min(d["error"] for d in best["designs"]))
+    history = json.loads((out / "history.json").read_text())
+    assert [h["generation"] for h in history] == [0, 1, 2]
+    assert (out / "history.csv").read_text().startswith("trial,generation,best_error,mean_error,evaluations")
+    heights = np.load(out / "best_heights.npz")
+    assert heights["heights"].shape == (1, 25, 25) and heights["target"].shape == (25, 25)
+    for png in ("fibers.png", "heights.png", "error.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    assert any((out / "tb").iterdir())
+    # The best design can be simulated again from best.json.
+    again = cli("simulate", str(out / "best.json"), "--diameter", "25")
+    assert again.returncode == 0, again.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--target", "banana"], "unknown target 'banana'"),
+    (["--population", "0"], "population must be a positive integer"),
+    (["--fibers-per-face", "0"], "fibers_per_face must be a positive integer"),
+])
+def test_bad_evolve_input_leaves_no_run_folder(tmp_path, args, message):
+    out = tmp_path / "run"
+    proc = cli("evolve", "--quick", "--out", str(out), *args)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_malformed_target_file_and_resume_errors(tmp_path):
+    bad = tmp_path / "bad.npy"
+    np.save(bad, np.zeros((7, 7)))
+    proc = cli("evolve", "--quick", "--target", str(bad), "--out", str(tmp_path / "r"))
+    assert proc.returncode == 2 and "expected (25, 25)" in proc.stderr and not (tmp_path / "r").exists()
+    proc = cli("evolve", "--quick", "--resume", "--out", str(tmp_path / "none"))
+    assert proc.returncode == 2 and "nothing to resume" in proc.stderr
