@@ -90,6 +90,20 @@ def cmd_evolve(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from optim.report import report
+
+    for run in args.runs:
+        if not (run / "best.json").exists() or not (run / "config.json").exists():
+            print(f"error: {run} is not a finished run folder (no best.json/config.json)", file=sys.stderr)
+            return 2
+    text = report(args.runs)
+    print(text)
+    args.out.write_text(text)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fibersheet", description="Inverse design of fiber-constrained pneumatic sheets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -117,6 +131,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quick", action="store_true",
                    help="small budget (25-voxel sheet, population 10, 10 generations, 1 trial): about a minute on a CPU")
     e.set_defaults(func=cmd_evolve)
+
+    r = sub.add_parser("report", help="the paper's Tables I-III for finished run folders")
+    r.add_argument("runs", type=Path, nargs="+", help="run folders written by evolve")
+    r.add_argument("--out", type=Path, default=Path("report.md"), help="where to write the report (report.md)")
+    r.set_defaults(func=cmd_report)
     return parser
 
 

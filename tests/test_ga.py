@@ -179,3 +179,25 @@ def test_malformed_target_file_and_resume_errors(tmp_path):
     assert proc.returncode == 2 and "expected (25, 25)" in proc.stderr and not (tmp_path / "r").exists()
     proc = cli("evolve", "--quick", "--resume", "--out", str(tmp_path / "none"))
     assert proc.returncode == 2 and "nothing to resume" in proc.stderr
+
+
+def test_report_tables_from_run_folders(tmp_path):
+    out = tmp_path / "run"
+    assert cli(*SMALL_RUN[:-4], "--fibers-per-face", "2", "--generations", "2", "--out", str(out)).returncode == 0
+    proc = cli("report", str(out), "--out", str(tmp_path / "report.md"))
+    assert proc.returncode == 0, proc.stderr
+    text = (tmp_path / "report.md").read_text()
+    assert "| Design | Simulation error | Paper |" in text and "| 2 |" in text  # two trials
+    assert "Hausdorff distances, top surface" in text and "Hausdorff distances, bottom surface" in text
+    assert "| 5 |" in text and "17.98" in text and "16.33" in text
+    best = json.loads((out / "best.json").read_text())
+    assert f"{best['designs'][0]['error']:.2%}" in text
+    proc = cli("report", str(tmp_path / "nothing"))
+    assert proc.returncode == 2 and "not a finished run folder" in proc.stderr
+
+
+def test_random_control_is_seeded_and_in_the_papers_range():
+    from optim.report import random_control
+
+    assert random_control(5, seed=1) == random_control(5, seed=1)
+    assert 12 < random_control(5) < 22 and 12 < random_control(7) < 22
