@@ -6,7 +6,11 @@ import pytest
 from sim import SheetSpec, hand_saddle, simulate
 from sim.fibers import FiberPattern
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "voxelyze"
+import os
+
+# The Voxelyze reference shapes live in the shared folder beside the checkout.
+REFERENCE = Path(os.environ.get("FIBERSHEET_REFERENCE",
+                                Path(__file__).resolve().parents[2] / "shared" / "reference" / "voxelyze"))
 SMALL = SheetSpec(diameter_voxels=25)
 
 # An asymmetric design on the 25 grid: two diagonal fibers on top, one axis and one steep fiber below.
@@ -16,6 +20,8 @@ ASYMMETRIC = FiberPattern(top=((2, 3, 20, 18), (5, 21, 16, 1)), bottom=((0, 12, 
 def reference(name: str, kind: str = "aligned") -> np.ndarray:
     path = REFERENCE / f"{name}_{kind}.npy"
     if not path.exists():
+        if os.environ.get("CI"):  # CI always has the references: a missing one is a failure, not a skip
+            pytest.fail(f"Voxelyze reference {path} is missing")
         pytest.skip(f"Voxelyze reference {path} is not available")
     return np.load(path)
 
