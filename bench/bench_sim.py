@@ -79,9 +79,9 @@ def main():
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(rows, indent=1))
+        if args.out:  # after every row, so a run cut short keeps what it measured
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(rows, indent=1))
     print(f"\n{'device':<28} {'batch':>6} {'evals/s':>10} {'wall s':>8} {'steps med/max':>14} {'conv':>5}")
     for r in rows:
         print(f"{r['device']:<28} {r['batch']:>6} {r['evals_per_s']:>10.2f} {r['wall_s_median']:>8.2f} "

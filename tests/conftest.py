@@ -1,3 +1,4 @@
+import os
 from pathlib import Path
 
 import numpy as np
@@ -5,8 +6,6 @@ import pytest
 
 from sim import SheetSpec, hand_saddle, simulate
 from sim.fibers import FiberPattern
-
-import os
 
 # The Voxelyze reference shapes live in the shared folder beside the checkout.
 REFERENCE = Path(os.environ.get("FIBERSHEET_REFERENCE",

@@ -1,0 +1,232 @@
+"""FiberSheet-v0: place fibers one by one on a pneumatic sheet, then inflate it and compare with a target."""
+
+from __future__ import annotations
+
+import numpy as np
+import gymnasium as gym
+from gymnasium import spaces
+
+from sim import FiberPattern, RelaxConfig, SheetSpec, simulate
+from sim.grid import disc_mask
+from sim.metrics import simulation_error
+from sim.targets import TargetError, load_target, validate
+
+from .targets import TargetDistribution
+
+# Reward given when the sheet diverges (non-finite or absurd strain): worse than any plausible error.
+DIVERGED_REWARD = -10.0
+
+
+class FiberSheetEnv(gym.Env):
+    """
+    ## Description
+    An episode designs one fiber pattern for a pneumatic bilayer disc. Each step places one straight
+    fiber; there are ``2 k`` steps: the k top-face fibers first, then the k bottom-face fibers. After the
+    last fiber the sheet is inflated in the simulator (``sim.simulate``) and its top-face heights are
+    compared with the target by the paper's Eq. 1 (``sim.metrics.simulation_error``).
+
+    ## Action Space
+    ``Box(-1, 1, (4,), float32)`` by default: the fiber's endpoints (x0, y0, x1, y1), each mapped to the
+    grid index ``round((a + 1) / 2 * (n - 1))``. With ``action_type="discrete"`` it is
+    ``MultiDiscrete([n, n, n, n])``: the grid indices themselves. An action outside its space or with NaN
+    raises ``ValueError``; nothing is clipped.
+
+    ## Observation Space
+    A ``Dict``:
+
+    | key | shape | dtype | range | meaning |
+    |---|---|---|---|---|
+    | ``target`` | (n*n,) | float32 | [-10, 10] | target heights / ``height_scale_m`` (0.025 m by default), 0 outside the disc, saturating at +-10 |
+    | ``top`` | (n*n,) | float32 | {0, 1} | voxels of the top face under a fiber placed so far |
+    | ``bottom`` | (n*n,) | float32 | {0, 1} | the same for the bottom face |
+    | ``remaining`` | () | int64 | 0..2k | fibers still to place (``Discrete(2k + 1)``) |
+
+    The grids are flattened row-major from [i, j] (i along x, j along y), as stable-baselines3's
+    ``MultiInputPolicy`` expects flat vectors: ``obs["top"].reshape(n, n)`` gives the mask back.
+
+    ## Rewards
+    ``reward="final"`` (default): 0 on every step but the last, then ``-simulation_error`` (a fraction,
+    e.g. -0.03 for 3 %). ``reward="delta"``: the sheet is simulated after every fiber and each step earns the
+    drop in error (the fiberless sheet's error is the starting point), so the rewards of an episode sum to
+    the fiberless error minus the final error. A diverged simulation earns ``DIVERGED_REWARD`` (-10).
+    ``info`` always has ``"error"`` (the final error once known, else None; the current one in delta mode),
+    ``"design"`` (the fibers so far in the simulator's JSON form) and ``"converged"``.
+
+    ## Starting State
+    No fibers; the target is the fixed one given, or a fresh draw from the target distribution.
+
+    ## Episode End
+    Termination after the 2k-th fiber. There is no truncation of its own; the registered env's
+    ``TimeLimit`` is set one step past the natural end (11 for k = 5), so it never cuts a proper episode.
+
+    ## Arguments
+    ``target``: ``"saddle"``, ``"monkey_saddle"``, a path to an (n, n) ``.npy``, an (n, n) array in metres,
+    ``"distribution"`` or a ``TargetDistribution`` (a new target at every reset).
+    ``fibers_per_face`` (5), ``action_type`` (``"box"`` or ``"discrete"``), ``reward`` (``"final"`` or
+    ``"delta"``), ``diameter`` (50 voxels), ``height_scale_m`` (0.025), ``device`` (``"cpu"``/``"cuda"``),
+    ``relax`` (a ``RelaxConfig``), ``render_mode`` (``None`` or ``"rgb_array"``).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    def __init__(self, target="saddle", fibers_per_face: int = 5, action_type: str = "box", reward: str = "final",
+                 diameter: int = 50, height_scale_m: float = 0.025, device: str = "cpu",
+                 relax: RelaxConfig | None = None, render_mode: str | None = None):
+        if not isinstance(fibers_per_face, int) or fibers_per_face < 1:
+            raise ValueError(f"fibers_per_face must be a positive integer, got {fibers_per_face!r}")
+        if action_type not in ("box", "discrete"):
+            raise ValueError(f"action_type must be 'box' or 'discrete', got {action_type!r}")
+        if reward not in ("final", "delta"):
+            raise ValueError(f"reward must be 'final' or 'delta', got {reward!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not height_scale_m > 0:
+            raise ValueError(f"height_scale_m must be positive, got {height_scale_m!r}")
+        self.spec_sheet = SheetSpec(diameter_voxels=diameter)
+        self.relax = relax or RelaxConfig()
+        self.k = fibers_per_face
+        self.n = diameter
+        self.device = device
+        self.reward_mode = reward
+        self.action_type = action_type
+        self.height_scale_m = height_scale_m
+        self.render_mode = render_mode
+        self._mask = disc_mask(diameter)
+
+        if isinstance(target, TargetDistribution):
+            self.distribution, self.fixed_target = target, None
+        elif isinstance(target, str) and target == "distribution":
+            self.distribution = TargetDistribution(spec=self.spec_sheet, fibers_per_face=fibers_per_face,
+                                                   relax=self.relax, device=device)
+            self.fixed_target = None
+        else:
+            self.distribution = None
+            if isinstance(target, np.ndarray):
+                self.fixed_target = validate(target, self.spec_sheet)
+            else:
+                self.fixed_target = load_target(target, self.spec_sheet, self.relax, device)
+
+        n = diameter
+        if action_type == "box":
+            self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        else:
+            self.action_space = spaces.MultiDiscrete([n, n, n, n])
+        grid_box = lambda lo, hi: spaces.Box(lo, hi, (n * n,), np.float32)  # noqa: E731
+        self.observation_space = spaces.Dict({
+            "target": grid_box(-10.0, 10.0), "top": grid_box(0.0, 1.0), "bottom": grid_box(0.0, 1.0),
+            "remaining": spaces.Discrete(2 * fibers_per_face + 1),
+        })
+        self.target = self.fixed_target
+        self._fibers = {"top": [], "bottom": []}
+        self._error = np.nan
+        self._shape = None
+
+    # -- episode bookkeeping, shared with the vector env ------------------------------------------------
+    def pattern(self) -> FiberPattern:
+        return FiberPattern(tuple(self._fibers["top"]), tuple(self._fibers["bottom"]))
+
+    @property
+    def placed(self) -> int:
+        return len(self._fibers["top"]) + len(self._fibers["bottom"])
+
+    def decode(self, action) -> tuple[int, int, int, int]:
+        a = np.asarray(action)
+        if a.shape != (4,):
+            raise ValueError(f"action must have shape (4,), got {a.shape}")
+        if self.action_type == "box":
+            a = a.astype(np.float64)
+            if not np.isfinite(a).all():
+                raise ValueError(f"action {a.tolist()} contains NaN or infinity")
+            if (a < -1).any() or (a > 1).any():
+                raise ValueError(f"action {a.tolist()} is outside the action space [-1, 1]^4")
+            return tuple(int(v) for v in np.rint((a + 1) / 2 * (self.n - 1)))
+        if not np.issubdtype(a.dtype, np.integer):
+            if not np.isfinite(a.astype(np.float64)).all() or (a != np.round(a)).any():
+                raise ValueError(f"action {a.tolist()} must be 4 integer grid indices")
+        if (a < 0).any() or (a >= self.n).any():
+            raise ValueError(f"action {a.tolist()} is outside the action space (indices 0..{self.n - 1})")
+        return tuple(int(v) for v in a)
+
+    def place(self, action) -> bool:
+        """Add the fiber of ``action``; True when the design is complete and must be simulated."""
+        if self.target is None:
+            raise RuntimeError("call reset() before step()")
+        if self.placed >= 2 * self.k:
+            raise RuntimeError("the episode is over; call reset()")
+        fiber = self.decode(action)
+        self._fibers["top" if len(self._fibers["top"]) < self.k else "bottom"].append(fiber)
+        return self.placed == 2 * self.k or self.reward_mode == "delta"
+
+    def finish(self, heights, diverged: bool, converged: bool):
+        """(reward, terminated, info) from the simulated top heights of the current design (or None)."""
+        terminated = self.placed == 2 * self.k
+        if heights is None:
+            return 0.0, terminated, self._info(converged=False)
+        if diverged:
+            reward, error = DIVERGED_REWARD, np.inf
+        else:
+            error = float(simulation_error(heights, self.target))
+            reward = (self._error - error) if self.reward_mode == "delta" else -error
+        self._error = error
+        self._shape = None if diverged else heights
+        return float(reward), terminated, self._info(converged=converged, diverged=diverged)
+
+    def _info(self, converged: bool, diverged: bool = False) -> dict:
+        error = None if np.isnan(self._error) else self._error
+        return {"error": error, "design": self.pattern().to_dict(), "converged": converged,
+                "diverged": diverged}
+
+    def begin(self):
+        if self.distribution is not None:
+            self.target = self.distribution.sample(self.np_random)[0]
+        self._fibers = {"top": [], "bottom": []}
+        self._shape = None
+        self._error = self._flat_error() if self.reward_mode == "delta" else np.nan
+
+    def _flat_error(self) -> float:
+        return float(simulation_error(_flat_top(self.spec_sheet, self.relax, self.device), self.target))
+
+    def observation(self) -> dict:
+        scaled = np.clip(np.nan_to_num(self.target / self.height_scale_m), -10, 10)
+        return {
+            "target": scaled.astype(np.float32).ravel(),
+            "top": self.pattern().mask("top", self.n).astype(np.float32).ravel(),
+            "bottom": self.pattern().mask("bottom", self.n).astype(np.float32).ravel(),
+            "remaining": np.int64(2 * self.k - self.placed),
+        }
+
+    # -- Gymnasium API --------------------------------------------------------------------------------
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.begin()
+        return self.observation(), self._info(converged=False)
+
+    def step(self, action):
+        if self.place(action):
+            result = simulate(self.pattern(), spec=self.spec_sheet, config=self.relax, device=self.device)
+            reward, terminated, info = self.finish(result.top[0], bool(result.diverged[0]),
+                                                   bool(result.converged[0]))
+        else:
+            reward, terminated, info = self.finish(None, False, False)
+        return self.observation(), reward, terminated, False, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from .render import render_rgb
+
+        return render_rgb(self.target, self.pattern(), self._shape, self._error)
+
+
+_FLAT = {}
+
+
+def _flat_top(spec: SheetSpec, relax: RelaxConfig, device: str) -> np.ndarray:
+    """The fiberless sheet's top heights, simulated once per process (the start of delta rewards)."""
+    key = (spec, relax, device)
+    if key not in _FLAT:
+        _FLAT[key] = simulate(FiberPattern(), spec=spec, config=relax, device=device).top[0]
+    return _FLAT[key]
+
+
+__all__ = ["DIVERGED_REWARD", "FiberSheetEnv", "TargetError"]
