@@ -15,7 +15,7 @@ from .ga import random_genomes
 from .evaluate import genome_to_pattern
 
 PAPER = {
-    "saddle": {"mean": 0.0312, "best": 0.0279, "hausdorff": 8.23, "per_design": [0.0279, 0.0328, 0.0328]},
+    "saddle": {"mean": 0.0312, "best": 0.0279, "hausdorff": 8.23, "per_design": [0.0337, 0.0279, 0.0319]},
     "monkey_saddle": {"mean": 0.1113, "best": 0.1016, "hausdorff": 12.95, "per_design": [0.1157, 0.1166, 0.1016]},
 }
 PAPER_RANDOM = {5: 17.98, 7: 16.33}
