@@ -97,14 +97,15 @@ class FiberSheetEnv(gym.Env):
             self.distribution, self.fixed_target = target, None
         elif isinstance(target, str) and target == "distribution":
             self.distribution = TargetDistribution(spec=self.spec_sheet, fibers_per_face=fibers_per_face,
-                                                   relax=self.relax, device=device)
+                                                   device=device)
             self.fixed_target = None
         else:
             self.distribution = None
             if isinstance(target, np.ndarray):
                 self.fixed_target = validate(target, self.spec_sheet)
             else:
-                self.fixed_target = load_target(target, self.spec_sheet, self.relax, device)
+                # Named targets are defined with the default relaxation, whatever ``relax`` the designs use.
+                self.fixed_target = load_target(target, self.spec_sheet, RelaxConfig(), device)
 
         n = diameter
         if action_type == "box":

@@ -1,0 +1,210 @@
+"""FiberSheet-v0, its native vector env and the stable-baselines3 adapter (small sheets: the env, not the physics)."""
+
+import pickle
+
+import gymnasium
+import numpy as np
+import pytest
+
+import envs
+from envs import FiberSheetEnv, FiberSheetVectorEnv, TargetDistribution
+from sim import RelaxConfig, SheetSpec
+from sim.targets import TargetError
+
+SMALL = dict(diameter=15)
+FAST = RelaxConfig(ramp_steps=40, max_steps=200, check_every=50)  # for fuzzing: shapes need not settle
+
+
+def rollout(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    rewards = []
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append(obs)
+        rewards.append(r)
+    return out, rewards, info
+
+
+def test_registered_env_passes_gymnasiums_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    env = gymnasium.make("FiberSheet-v0", **SMALL)
+    assert env.spec.max_episode_steps == 11
+    check_env(env.unwrapped)
+    assert isinstance(gymnasium.make("envs:FiberSheet-v0", **SMALL).unwrapped, FiberSheetEnv)
+
+
+def test_registered_env_passes_stable_baselines3_checker():
+    from stable_baselines3.common.env_checker import check_env
+
+    check_env(gymnasium.make("FiberSheet-v0", **SMALL).unwrapped, warn=True)
+
+
+def test_episode_places_2k_fibers_then_scores_the_design():
+    env = gymnasium.make("FiberSheet-v0", **SMALL)
+    obs, info = env.reset(seed=0)
+    assert obs["remaining"] == 10 and obs["top"].sum() == 0 and info["error"] is None
+    for step in range(10):
+        obs, reward, term, trunc, info = env.step(env.action_space.sample())
+        assert term == (step == 9) and not trunc
+        if step < 9:
+            assert reward == 0.0 and info["error"] is None
+    assert len(info["design"]["top"]) == 5 and len(info["design"]["bottom"]) == 5
+    assert reward == pytest.approx(-info["error"]) and info["error"] > 0
+    assert obs["remaining"] == 0
+
+
+def test_box_and_discrete_actions_map_to_the_grid():
+    env = FiberSheetEnv(**SMALL)
+    env.reset(seed=0)
+    assert env.decode(np.array([-1, 1, 0, -1], np.float32)) == (0, 14, 7, 0)
+    denv = FiberSheetEnv(action_type="discrete", **SMALL)
+    denv.reset(seed=0)
+    assert denv.decode(np.array([3, 4, 5, 14])) == (3, 4, 5, 14)
+    assert denv.action_space == gymnasium.spaces.MultiDiscrete([15, 15, 15, 15])
+
+
+@pytest.mark.parametrize("action, message", [
+    (np.zeros(3, np.float32), r"shape \(4,\)"),
+    (np.array([0, np.nan, 0, 0], np.float32), "NaN"),
+    (np.array([0, 1.5, 0, 0], np.float32), "outside the action space"),
+])
+def test_bad_actions_are_clear_errors(action, message):
+    env = FiberSheetEnv(**SMALL)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.step(action)
+    denv = FiberSheetEnv(action_type="discrete", **SMALL)
+    denv.reset(seed=0)
+    with pytest.raises(ValueError, match="outside the action space"):
+        denv.step(np.array([0, 15, 0, 0]))
+
+
+def test_bad_targets_are_clear_errors():
+    with pytest.raises(TargetError, match="unknown target 'hat'"):
+        FiberSheetEnv(target="hat", **SMALL)
+    with pytest.raises(TargetError, match=r"shape \(3, 3\), expected \(15, 15\)"):
+        FiberSheetEnv(target=np.zeros((3, 3)), **SMALL)
+    bad = np.zeros((15, 15))
+    bad[7, 7] = np.nan
+    with pytest.raises(TargetError, match="non-finite"):
+        FiberSheetEnv(target=bad, **SMALL)
+
+
+def test_same_seed_same_rollout_and_pickle_round_trip():
+    env = FiberSheetEnv(target="distribution", **SMALL)
+    actions = [np.random.default_rng(1).uniform(-1, 1, 4).astype(np.float32) for _ in range(10)]
+    a = rollout(env, 5, actions)
+    b = rollout(FiberSheetEnv(target="distribution", **SMALL), 5, actions)
+    for x, y in zip(a[0], b[0]):
+        for key in x:
+            np.testing.assert_array_equal(x[key], y[key])
+    assert a[1] == b[1]
+    env.reset(seed=9)
+    env.step(actions[0])
+    clone = pickle.loads(pickle.dumps(env))
+    for act in actions[1:]:
+        o1, r1, *_ = env.step(act)
+        o2, r2, *_ = clone.step(act)
+        assert r1 == r2
+        np.testing.assert_array_equal(o1["top"], o2["top"])
+
+
+def test_delta_rewards_sum_to_the_drop_from_the_fiberless_error():
+    env = FiberSheetEnv(reward="delta", fibers_per_face=2, **SMALL)
+    env.reset(seed=0)
+    start = env._error
+    total = 0.0
+    for a in np.random.default_rng(2).uniform(-1, 1, (4, 4)).astype(np.float32):
+        _, r, term, _, info = env.step(a)
+        total += r
+        assert info["error"] is not None
+    assert term and total == pytest.approx(start - info["error"])
+
+
+def test_target_distribution_is_seeded_and_varied():
+    dist = TargetDistribution(spec=SheetSpec(diameter_voxels=15), pool_size=4)
+    first = [dist.sample(np.random.default_rng(3)) for _ in range(2)]
+    np.testing.assert_array_equal(first[0][0], first[1][0])
+    draws = [dist.sample(rng)[1]["family"] for rng in [np.random.default_rng(s) for s in range(30)]]
+    assert set(draws) == {"saddle", "monkey_saddle", "design"}
+    held = dist.held_out(5)
+    again = dist.held_out(5)
+    assert all((a == b)[np.isfinite(a)].all() for a, b in zip(held, again))
+    assert all(h.shape == (15, 15) for h in held)
+
+
+def test_make_vec_is_native_and_matches_single_envs():
+    actions = np.random.default_rng(4).uniform(-1, 1, (12, 3, 4)).astype(np.float32)
+    vec = gymnasium.make_vec("FiberSheet-v0", num_envs=3, target="distribution", **SMALL)
+    assert isinstance(vec, FiberSheetVectorEnv)
+    assert vec.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+    singles = [FiberSheetEnv(target="distribution", **SMALL) for _ in range(3)]
+    obs, _ = vec.reset(seed=10)
+    single_obs = [env.reset(seed=10 + i)[0] for i, env in enumerate(singles)]
+    for i in range(3):
+        np.testing.assert_array_equal(obs["target"][i], single_obs[i]["target"])
+    for t in range(12):  # 10 steps end the first episodes; 2 more run into the autoreset ones
+        obs, rewards, term, trunc, info = vec.step(actions[t])
+        for i, env in enumerate(singles):
+            o, r, te, tr, inf = env.step(actions[t, i])
+            assert rewards[i] == pytest.approx(r, abs=1e-12) and term[i] == te
+            if te:
+                np.testing.assert_array_equal(info["final_obs"][i]["top"], o["top"])
+                o, _ = env.reset()
+            for key in o:
+                np.testing.assert_array_equal(obs[key][i], o[key])
+
+
+def test_vector_env_rejects_bad_action_batches():
+    vec = FiberSheetVectorEnv(num_envs=2, **SMALL)
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 4\)"):
+        vec.step(np.zeros((3, 4), np.float32))
+
+
+def test_fuzz_10000_random_actions():
+    vec = FiberSheetVectorEnv(num_envs=100, relax=FAST, **SMALL)
+    obs, _ = vec.reset(seed=0)
+    rng = np.random.default_rng(0)
+    lengths, current = [], np.zeros(100, int)
+    for _ in range(100):
+        obs, rewards, term, trunc, info = vec.step(rng.uniform(-1, 1, (100, 4)).astype(np.float32))
+        current += 1
+        assert np.isfinite(rewards).all() and not trunc.any()
+        for key in ("target", "top", "bottom"):
+            assert np.isfinite(obs[key]).all() and vec.single_observation_space[key].contains(obs[key][0])
+        lengths += current[term].tolist()
+        current[term] = 0
+    assert len(lengths) == 1000 and set(lengths) == {10}
+
+
+def test_sb3_adapter_trains_ppo():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnv
+
+    from envs.sb3 import SB3VecEnv
+
+    venv = SB3VecEnv.make(4, **SMALL)
+    assert isinstance(venv, VecEnv)
+    obs = venv.reset()
+    assert obs["target"].shape == (4, 225)
+    model = PPO("MultiInputPolicy", venv, n_steps=20, batch_size=40, n_epochs=1, seed=0)
+    model.learn(200)
+    venv.reset()
+    for _ in range(10):
+        obs, rewards, dones, infos = venv.step(np.zeros((4, 4), np.float32))
+    assert dones.all() and all("terminal_observation" in i and i["error"] is not None for i in infos)
+    assert all(i["terminal_observation"]["remaining"] == 0 for i in infos) and (obs["remaining"] == 10).all()
+
+
+def test_render_shows_target_fibers_and_shape():
+    env = FiberSheetEnv(render_mode="rgb_array", fibers_per_face=1, **SMALL)
+    env.reset(seed=0)
+    before = env.render()
+    env.step(np.array([-1, 0, 1, 0], np.float32))
+    env.step(np.array([0, -1, 0, 1], np.float32))
+    after = env.render()
+    assert before.ndim == 3 and before.shape[2] == 3 and before.dtype == np.uint8
+    assert after.shape[1] > before.shape[1]  # a third panel with the simulated shape
