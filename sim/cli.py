@@ -104,6 +104,48 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_capture(args) -> int:
+    from hardware.capture import CameraError
+    from hardware.pipeline import run_capture
+    from hardware.register import MarkerError
+    from .fibers import DesignError
+    from .spec import SheetSpec
+
+    try:
+        report = run_capture(args.out, args.design, args.baseline, args.inflated, live=args.live, trial=args.trial,
+                             spec=SheetSpec(diameter_voxels=args.diameter), device=_device(args.device))
+    except (CameraError, MarkerError, DesignError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"transfer error {report['transfer_error']:.2%} (without removing the resting tilt: "
+          f"{report['transfer_error_raw']:.2%})")
+    print(f"results in {args.out}/ (markers.json, transfer.json, markers.png, heights.png)")
+    return 0
+
+
+def cmd_template(args) -> int:
+    from hardware.template import write_pdf, write_svg
+    from .fibers import DesignError, load_designs
+    from .spec import SheetSpec
+
+    spec = SheetSpec(diameter_voxels=args.diameter)
+    try:
+        designs = load_designs(args.design, spec.diameter_voxels)
+    except DesignError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if not 0 <= args.index < len(designs):
+        print(f"error: {args.design} holds {len(designs)} design(s); there is no design {args.index}", file=sys.stderr)
+        return 2
+    segs = write_svg(args.out, designs[args.index], spec)
+    print(f"wrote {args.out}: {len(segs)} fibers, print at 100 % scale")
+    if args.pdf:
+        pdf = args.out.with_suffix(".pdf")
+        write_pdf(pdf, designs[args.index], spec)
+        print(f"wrote {pdf}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fibersheet", description="Inverse design of fiber-constrained pneumatic sheets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -136,6 +178,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("runs", type=Path, nargs="+", help="run folders written by evolve")
     r.add_argument("--out", type=Path, default=Path("report.md"), help="where to write the report (report.md)")
     r.set_defaults(func=cmd_report)
+
+    c = sub.add_parser("capture", help="real marker heights from a RealSense D415 and the transfer error")
+    c.add_argument("--baseline", type=Path, help="uninflated capture: a recording (.bag/.db3) or a .npz")
+    c.add_argument("--inflated", type=Path, help="inflated capture: a recording (.bag/.db3) or a .npz")
+    c.add_argument("--design", type=Path, required=True, help="the design's JSON (a pattern or a best.json)")
+    c.add_argument("--trial", type=int, help="which design of a best.json (default: its best trial)")
+    c.add_argument("--live", action="store_true", help="capture both from an attached camera instead")
+    c.add_argument("--diameter", type=int, default=50)
+    c.add_argument("--device", default="cpu")
+    c.add_argument("--out", type=Path, required=True)
+    c.set_defaults(func=cmd_capture)
+
+    t = sub.add_parser("template", help="a printable 1:1 SVG template of a design's fibers")
+    t.add_argument("design", type=Path)
+    t.add_argument("--out", type=Path, required=True, help="the .svg to write")
+    t.add_argument("--index", type=int, default=0, help="which design of the file (default 0)")
+    t.add_argument("--pdf", action="store_true", help="also write a PDF beside it")
+    t.add_argument("--diameter", type=int, default=50)
+    t.set_defaults(func=cmd_template)
     return parser
 
 

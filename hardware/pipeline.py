@@ -1,0 +1,107 @@
+"""``fibersheet capture``: two captures and a design in, marker heights and the transfer error (Eq. 2) out."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sim import SheetSpec, simulate  # noqa: E402
+from sim.fibers import load_designs  # noqa: E402
+from sim.grid import marker_centres_m  # noqa: E402
+from sim.metrics import marker_heights, transfer_error  # noqa: E402
+
+from .capture import Capture, capture_live, load_capture  # noqa: E402
+from .markers import find_markers  # noqa: E402
+from .register import MarkerHeights, measure_heights, remove_tilt  # noqa: E402
+
+
+def transfer(real: MarkerHeights, simulated_top: np.ndarray, spec: SheetSpec) -> dict:
+    """Eq. 2 between real and simulated marker heights, raw and with the sheet's resting tilt removed."""
+    sim_m = marker_heights(simulated_top)
+    xy = marker_centres_m(spec.diameter_voxels, spec.voxel_size_m)
+    level = remove_tilt(real.heights_m, sim_m, xy)
+    return {
+        "transfer_error": transfer_error(simulated_top, level),
+        "transfer_error_raw": transfer_error(simulated_top, real.heights_m),
+        "markers": [{"marker": j, "simulated_m": float(sim_m[j]), "real_m": float(level[j]),
+                     "real_raw_m": float(real.heights_m[j]), "difference_m": float(level[j] - sim_m[j])}
+                    for j in range(len(sim_m))],
+    }
+
+
+def run_capture(out: Path, design_path: Path, baseline=None, inflated=None, live: bool = False, trial=None,
+                spec: SheetSpec = SheetSpec(), device: str = "cpu", wait=input) -> dict:
+    out = Path(out)
+    designs = load_designs(design_path, spec.diameter_voxels)
+    if trial is None:
+        data = json.loads(Path(design_path).read_text())
+        trial = int(data.get("best_trial", 0)) if isinstance(data, dict) else 0
+    if not 0 <= trial < len(designs):
+        raise ValueError(f"{design_path} holds {len(designs)} design(s); there is no design {trial}")
+    if live:
+        base = capture_live()
+        wait("Uninflated sheet captured. Inflate it, then press Enter... ")
+        infl = capture_live()
+    else:
+        if baseline is None or inflated is None:
+            raise ValueError("give --baseline and --inflated recordings (.bag/.db3/.npz), or --live")
+        base, infl = load_capture(baseline), load_capture(inflated)
+    real = measure_heights(find_markers(base), find_markers(infl), spec.diameter_voxels, spec.voxel_size_m)
+    result = simulate(designs[trial], spec=spec, device=device, check=True)
+    report = transfer(real, result.top[0], spec)
+    report["design"] = {"file": str(design_path), "index": trial}
+
+    out.mkdir(parents=True, exist_ok=True)
+    if live:
+        base.save_npz(out / "baseline.npz")
+        infl.save_npz(out / "inflated.npz")
+    markers = [{"marker": j, "baseline_pixel": real.baseline_pixel[j].tolist(),
+                "inflated_pixel": real.inflated_pixel[j].tolist(), "baseline_point_m": real.baseline_point[j].tolist(),
+                "inflated_point_m": real.inflated_point[j].tolist(), "height_m": float(real.heights_m[j])}
+               for j in range(len(real.heights_m))]
+    (out / "markers.json").write_text(json.dumps({"markers": markers, "plane_normal": real.plane.normal.tolist(),
+                                                  "fit_rms_m": real.baseline_fit.rms_m}, indent=1))
+    (out / "transfer.json").write_text(json.dumps(report, indent=1))
+    plot_markers(out / "markers.png", infl, real.inflated_pixel)
+    plot_heights(out / "heights.png", report)
+    return report
+
+
+def plot_markers(path, capture: Capture, pixels):
+    fig, ax = plt.subplots(figsize=(9, 5.5))
+    ax.imshow(capture.color)
+    for j, (u, v) in enumerate(pixels):
+        ax.plot(u, v, "o", mfc="none", mec="yellow", ms=10)
+        ax.annotate(str(j), (u, v), xytext=(6, -6), textcoords="offset points", color="yellow", fontsize=9)
+    ax.set_title("inflated capture: matched markers")
+    ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_heights(path, report):
+    sim_mm = np.array([m["simulated_m"] for m in report["markers"]]) * 1e3
+    real_mm = np.array([m["real_m"] for m in report["markers"]]) * 1e3
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    idx = np.arange(len(sim_mm))
+    axes[0].bar(idx - 0.2, sim_mm, 0.4, label="simulated")
+    axes[0].bar(idx + 0.2, real_mm, 0.4, label="real")
+    axes[0].set_xlabel("marker")
+    axes[0].set_ylabel("height (mm)")
+    axes[0].legend()
+    lim = 1.1 * max(np.abs(sim_mm).max(), np.abs(real_mm).max(), 1e-3)
+    axes[1].plot([-lim, lim], [-lim, lim], color="grey", lw=1)
+    axes[1].scatter(sim_mm, real_mm)
+    axes[1].set_xlabel("simulated (mm)")
+    axes[1].set_ylabel("real (mm)")
+    axes[1].set_title(f"transfer error {report['transfer_error']:.1%}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
