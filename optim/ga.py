@@ -146,3 +146,28 @@ def _record(state: GAState):
             "mean_error": float(finite.mean()) if len(finite) else float("inf"),
             "evaluations": state.evaluations,
         })
+
+
+class GA:
+    """The method interface shared by every optimizer's run folder (see ``optim.run``)."""
+
+    name = "ga"
+
+    def __init__(self, config: GAConfig):
+        self.config = config
+
+    @property
+    def new_per_generation(self) -> int:
+        return self.config.population - 1
+
+    def start(self, evaluator: Evaluator) -> GAState:
+        return start(self.config, evaluator)
+
+    def step(self, state: GAState, evaluator: Evaluator) -> GAState:
+        return step(state, evaluator)
+
+    def best(self, state: GAState) -> list[dict]:
+        """Per trial: the best genome so far, its error and top heights (the elite)."""
+        k = state.errors.argmin(axis=1)
+        return [{"genome": state.population[t, k[t]], "error": float(state.errors[t, k[t]]), "top": state.tops[t, k[t]]}
+                for t in range(len(k))]

@@ -3,7 +3,7 @@
 Run folder:
     config.json          every setting, the seed, the package version, the device
     status.json          "running" (resume with --resume) or "complete"
-    checkpoint.npz       the state after the last finished generation
+    checkpoint.pkl       the state after the last finished generation
     history.csv/.json    per trial and generation: best and mean error, evaluations so far
     best.json            each trial's best design (fiber JSON form) with its error
     best_heights.npz     target and each trial's best top-face heights, metres
@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import pickle
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from sim.targets import load_target
 
 from . import plots
 from .evaluate import Evaluator, genome_to_pattern
-from .ga import GAConfig, GAState, memo_from_arrays, memo_to_arrays, start, step
+from .ga import GA
 from .tb import ScalarWriter
 
 
@@ -40,31 +41,16 @@ def package_version() -> str:
         return "unknown"
 
 
-def save_checkpoint(path: Path, state: GAState):
-    arrays = dict(generation=state.generation, population=state.population, errors=state.errors,
-                  tops=state.tops.astype(np.float32), evaluations=state.evaluations,
-                  rngs=json.dumps([r.bit_generator.state for r in state.rngs]),
-                  history=json.dumps(state.history))
-    shape = state.population.shape[2:]
-    for t, memo in enumerate(state.memo):
-        arrays[f"memo{t}_keys"], arrays[f"memo{t}_errors"], arrays[f"memo{t}_tops"] = memo_to_arrays(memo, shape)
-    tmp = path.with_name(path.stem + ".partial.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)  # atomic: a kill leaves the previous checkpoint or the new one, never half of one
+def save_checkpoint(path: Path, state):
+    """Pickle the whole optimizer state (populations, errors, RNGs, memo) atomically: a kill leaves the
+    previous checkpoint or the new one, never half of one."""
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_bytes(pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
+    os.replace(tmp, path)
 
 
-def load_checkpoint(path: Path) -> GAState:
-    with np.load(path, allow_pickle=False) as data:
-        rngs = []
-        for s in json.loads(str(data["rngs"])):
-            rng = np.random.default_rng()
-            rng.bit_generator.state = s
-            rngs.append(rng)
-        memo = [memo_from_arrays(data[f"memo{t}_keys"], data[f"memo{t}_errors"], data[f"memo{t}_tops"])
-                for t in range(len(rngs))]
-        return GAState(int(data["generation"]), data["population"], data["errors"],
-                       data["tops"].astype(np.float64), rngs, json.loads(str(data["history"])), memo,
-                       int(data["evaluations"]))
+def load_checkpoint(path: Path):
+    return pickle.loads(path.read_bytes())
 
 
 def _write_json(path: Path, obj):
@@ -73,20 +59,26 @@ def _write_json(path: Path, obj):
     os.replace(tmp, path)
 
 
-def evolve(out: Path, target: str, ga: GAConfig, spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
-           device: str = "cpu", resume: bool = False, progress: bool = True) -> dict:
-    """Run (or resume) the GA; returns the summary written to best.json."""
+def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
+           device: str = "cpu", resume: bool = False, progress: bool = True, budget: int | None = None) -> dict:
+    """Run (or resume) an optimizer (GA, CMAES, AFPO: anything with start/step/best); returns best.json's summary.
+
+    budget: stop before a generation would take the simulated sheets past this many.
+    """
+    if not hasattr(method, "start"):  # a bare GAConfig
+        method = GA(method)
+    ga = method.config
     from tqdm import tqdm
 
     out = Path(out)
-    checkpoint = out / "checkpoint.npz"
-    settings = {"target": str(target), "sheet": spec.to_dict(), "ga": ga.to_dict(), "relax": relax.to_dict(),
-                "device": device, "version": package_version()}
+    checkpoint = out / "checkpoint.pkl"
+    settings = {"method": method.name, "target": str(target), "sheet": spec.to_dict(), "ga": ga.to_dict(),
+                "relax": relax.to_dict(), "budget": budget, "device": device, "version": package_version()}
     if resume:
         if not checkpoint.exists():
-            raise RunError(f"{out}: nothing to resume (no checkpoint.npz); start without --resume")
+            raise RunError(f"{out}: nothing to resume (no checkpoint.pkl); start without --resume")
         saved = json.loads((out / "config.json").read_text())
-        diff = [k for k in ("target", "sheet", "ga", "relax") if saved.get(k) != settings[k]]
+        diff = [k for k in ("method", "target", "sheet", "ga", "relax", "budget") if saved.get(k) != settings[k]]
         if diff:
             raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started with")
     elif out.exists() and any(out.iterdir()):
@@ -105,49 +97,60 @@ def evolve(out: Path, target: str, ga: GAConfig, spec: SheetSpec = SheetSpec(), 
             row = state.history[-ga.trials + t]
             writer.add_scalar(f"trial{t}/best_error", row["best_error"], state.generation)
             writer.add_scalar(f"trial{t}/mean_error", row["mean_error"], state.generation)
-        writer.add_scalar("all/best_error", state.errors.min(), state.generation)
+        writer.add_scalar("all/best_error", min(b["error"] for b in method.best(state)), state.generation)
         writer.add_scalar("all/evaluations", state.evaluations, state.generation)
 
     if resume:
         state = load_checkpoint(checkpoint)
         evaluator.evaluations = state.evaluations
     else:
-        state = start(ga, evaluator)
+        state = method.start(evaluator)
         save_checkpoint(checkpoint, state)
         log(state)
-    with tqdm(total=ga.generations, initial=state.generation + 1, desc="generations", unit="gen",
+
+    def best_error():
+        return min(b["error"] for b in method.best(state))
+
+    def more():
+        if state.generation + 1 >= ga.generations:
+            return False
+        return budget is None or state.evaluations + ga.trials * method.new_per_generation <= budget
+
+    with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{method.name} generations", unit="gen",
               disable=not progress) as bar:
-        bar.set_postfix(best=f"{state.errors.min():.2%}")
-        while state.generation + 1 < ga.generations:
-            state = step(state, evaluator)
+        bar.set_postfix(best=f"{best_error():.2%}")
+        while more():
+            state = method.step(state, evaluator)
             save_checkpoint(checkpoint, state)
             log(state)
             bar.update(1)
-            bar.set_postfix(best=f"{state.errors.min():.2%}")
+            bar.set_postfix(best=f"{best_error():.2%}")
     writer.close()
-    summary = write_results(out, state, target_map, spec, ga)
+    summary = write_results(out, state, target_map, spec, ga, method)
     _write_json(out / "status.json", {"state": "complete", "generations": ga.generations})
     return summary
 
 
-def write_results(out: Path, state: GAState, target_map, spec: SheetSpec, ga: GAConfig) -> dict:
+def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method) -> dict:
     _write_json(out / "history.json", state.history)
     with open(out / "history.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(state.history[0]))
         w.writeheader()
         w.writerows(state.history)
-    best_idx = state.errors.argmin(axis=1)
-    patterns = [genome_to_pattern(state.population[t, k]) for t, k in enumerate(best_idx)]
+    best = method.best(state)
+    patterns = [genome_to_pattern(b["genome"]) for b in best]
     designs = []
-    for t, (k, pattern) in enumerate(zip(best_idx, patterns)):
+    for t, (b, pattern) in enumerate(zip(best, patterns)):
         effective = {f: sum(1 for f_ in getattr(pattern, f) if _on_disc(f_, spec.diameter_voxels)) for f in ("top", "bottom")}
-        designs.append({"trial": t, "error": float(state.errors[t, k]), **pattern.to_dict(),
-                        "fibers_on_disc": effective})
+        designs.append({"trial": t, "error": b["error"], **pattern.to_dict(), "fibers_on_disc": effective})
     overall = int(np.argmin([d["error"] for d in designs]))
-    summary = {"best_trial": overall, "best_error": designs[overall]["error"], "evaluations": state.evaluations,
-               "generations": state.generation + 1, "designs": designs}
+    summary = {"method": method.name, "best_trial": overall, "best_error": designs[overall]["error"],
+               "evaluations": state.evaluations, "generations": state.generation + 1, "designs": designs}
+    front = getattr(method, "front", lambda s: None)(state)
+    if front is not None:
+        summary["pareto_fronts"] = front
     _write_json(out / "best.json", summary)
-    tops = np.stack([state.tops[t, k] for t, k in enumerate(best_idx)])
+    tops = np.stack([b["top"] for b in best])
     np.savez_compressed(out / "best_heights.npz", target=target_map, heights=tops,
                         errors=np.array([d["error"] for d in designs]))
     titles = [f"trial {t} ({d['error']:.2%})" for t, d in enumerate(designs)]

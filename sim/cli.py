@@ -66,8 +66,23 @@ QUICK = dict(diameter=25, population=10, generations=10, trials=1)
 PAPER = dict(diameter=50, population=20, generations=120, trials=3)
 
 
+def make_method(name: str, **settings):
+    """An optimizer by name, from the shared settings (fibers_per_face, population, generations, trials, seed)."""
+    from optim.afpo import AFPO, AFPOConfig
+    from optim.cmaes import CMAES, CMAConfig
+    from optim.ga import GA, GAConfig
+
+    objectives = tuple(settings.pop("objectives", ()) or ())
+    if name == "ga":
+        return GA(GAConfig(**settings))
+    if name == "cmaes":
+        return CMAES(CMAConfig(**settings))
+    if name == "afpo":
+        return AFPO(AFPOConfig(objectives=objectives, **settings))
+    raise ValueError(f"unknown method {name!r}; choose from ga, cmaes, afpo (ppo: fibersheet train)")
+
+
 def cmd_evolve(args) -> int:
-    from optim.ga import GAConfig
     from optim.run import RunError, evolve
     from sim.spec import RelaxConfig, SheetSpec
     from sim.targets import TargetError
@@ -76,11 +91,15 @@ def cmd_evolve(args) -> int:
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
     try:
-        ga = GAConfig(fibers_per_face=k, population=pick("population"), generations=pick("generations"),
-                      trials=pick("trials"), seed=args.seed)
+        objectives = [o for o in (args.objectives or "").split(",") if o]
+        method = make_method(args.method, fibers_per_face=k, population=pick("population"),
+                             generations=pick("generations"), trials=pick("trials"), seed=args.seed,
+                             objectives=objectives)
+        if objectives and args.method != "afpo":
+            raise ValueError("--objectives applies to --method afpo only")
         spec = SheetSpec(diameter_voxels=pick("diameter"))
-        summary = evolve(args.out, args.target, ga, spec, RelaxConfig(max_steps=args.max_steps),
-                         _device(args.device), resume=args.resume)
+        summary = evolve(args.out, args.target, method, spec, RelaxConfig(max_steps=args.max_steps),
+                         _device(args.device), resume=args.resume, budget=args.budget)
     except (RunError, TargetError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -146,6 +165,62 @@ def cmd_template(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from optim.rl import train
+    from sim.targets import TargetError
+    from .spec import RelaxConfig, SheetSpec
+
+    k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
+    try:
+        summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k,
+                        algo=args.algo, spec=SheetSpec(diameter_voxels=args.diameter), relax=RelaxConfig(),
+                        device=_device(args.device), num_envs=args.envs, resume=args.resume)
+    except (TargetError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"best design seen in training: {summary['best_error']:.2%} after {summary['evaluations']} simulated sheets")
+    print(f"policies and TensorBoard logs in {args.out}/ (model_seed*.zip, tb/)")
+    return 0
+
+
+def cmd_design(args) -> int:
+    import json
+
+    from optim.rl import PolicyError, design
+    from sim.targets import TargetError
+
+    try:
+        result = design(args.policy, args.target, device=_device(args.device))
+    except (PolicyError, TargetError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%} "
+          f"({result['total_s']:.2f} s with the simulation)")
+    if args.out:
+        args.out.write_text(json.dumps({**result["design"], "error": result["error"]}, indent=1))
+        print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from optim.compare import compare
+    from sim.targets import TargetError
+    from .spec import RelaxConfig, SheetSpec
+
+    budget = args.budget if args.budget is not None else (40 if args.quick else 2400)
+    seeds = args.seeds if args.seeds is not None else (2 if args.quick else 3)
+    diameter = args.diameter if args.diameter is not None else (15 if args.quick else 50)
+    population = 10 if args.quick else 20
+    try:
+        rows = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
+                       SheetSpec(diameter_voxels=diameter), RelaxConfig(), _device(args.device))
+    except (TargetError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print((args.out / "compare.md").read_text())
+    return 0 if rows else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fibersheet", description="Inverse design of fiber-constrained pneumatic sheets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -158,7 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=30_000, help="step cap per sheet (default 30000)")
     p.set_defaults(func=cmd_simulate)
 
-    e = sub.add_parser("evolve", help="evolve fiber designs for a target shape with the paper's GA")
+    e = sub.add_parser("evolve", help="evolve fiber designs for a target shape (the paper's GA, CMA-ES or AFPO)")
+    e.add_argument("--method", default="ga", help="ga (the paper's, default), cmaes or afpo")
+    e.add_argument("--objectives", help="afpo only: extra objectives, comma-separated: length,count,crossings")
+    e.add_argument("--budget", type=int, help="stop before the simulated sheets would exceed this many")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")
     e.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
     e.add_argument("--population", type=int, help="individuals per generation (default 20)")
@@ -197,6 +275,37 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--pdf", action="store_true", help="also write a PDF beside it")
     t.add_argument("--diameter", type=int, default=50)
     t.set_defaults(func=cmd_template)
+
+    tr = sub.add_parser("train", help="train an RL policy (stable-baselines3) on FiberSheet-v0")
+    tr.add_argument("--algo", default="ppo", help="ppo (default) or sac")
+    tr.add_argument("--target", default="saddle", help="saddle, monkey_saddle, PATH.npy, or distribution")
+    tr.add_argument("--budget", type=int, default=2400, help="simulated sheets per seed (default 2400)")
+    tr.add_argument("--seeds", type=int, default=1)
+    tr.add_argument("--fibers-per-face", type=int)
+    tr.add_argument("--envs", type=int, default=8, help="episodes simulated side by side")
+    tr.add_argument("--diameter", type=int, default=50)
+    tr.add_argument("--device", default="cpu", help="simulator device")
+    tr.add_argument("--out", type=Path, required=True)
+    tr.add_argument("--resume", action="store_true")
+    tr.set_defaults(func=cmd_train)
+
+    d = sub.add_parser("design", help="design fibers for a target with a trained policy (one episode)")
+    d.add_argument("--policy", type=Path, required=True, help="a model_seed*.zip written by train")
+    d.add_argument("--target", required=True, help="saddle, monkey_saddle or PATH.npy")
+    d.add_argument("--device", default="cpu")
+    d.add_argument("--out", type=Path, help="write the design JSON here")
+    d.set_defaults(func=cmd_design)
+
+    cp = sub.add_parser("compare", help="compare optimizers on equal budgets of simulated sheets")
+    cp.add_argument("--targets", default="saddle,monkey_saddle")
+    cp.add_argument("--methods", default="ga,cmaes,afpo,ppo")
+    cp.add_argument("--budget", type=int, help="simulated sheets per seed (default 2400, --quick 40)")
+    cp.add_argument("--seeds", type=int, help="seeds per method (default 3, --quick 2)")
+    cp.add_argument("--diameter", type=int, help="voxels across the disc (default 50, --quick 15)")
+    cp.add_argument("--device", default="cpu")
+    cp.add_argument("--quick", action="store_true", help="a few minutes on a CPU: 15-voxel sheet, budget 40")
+    cp.add_argument("--out", type=Path, required=True)
+    cp.set_defaults(func=cmd_compare)
     return parser
 
 

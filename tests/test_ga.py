@@ -2,6 +2,7 @@
 
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -122,9 +123,8 @@ def test_kill_and_resume_gives_the_uninterrupted_result(tmp_path):
     while time.time() < deadline and generation < 3:
         time.sleep(0.05)
         try:
-            with np.load(killed / "checkpoint.npz") as data:
-                generation = int(data["generation"])
-        except (OSError, KeyError, ValueError, EOFError):
+            generation = pickle.loads((killed / "checkpoint.pkl").read_bytes()).generation
+        except (OSError, EOFError, pickle.UnpicklingError):
             pass
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()

@@ -1,0 +1,116 @@
+"""CMA-ES through pycma on the fiber endpoints, with the GA's evaluation, run folder and seeds.
+
+The genome is the 4 x 2k endpoint coordinates as one continuous vector with bounds [0, n - 1]; a
+candidate is rounded to the grid to be simulated. One ``ask``/``tell`` per generation per trial, all
+trials' candidates in one simulator call. Each trial samples from its own ``numpy`` Generator (given to
+pycma as its ``randn``), so trials are independent and checkpoints resume exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import cma
+import numpy as np
+
+from .evaluate import Evaluator
+from .ga import _key, evaluate_new, trial_rngs
+
+
+@dataclass(frozen=True, kw_only=True)
+class CMAConfig:
+    fibers_per_face: int = 5
+    population: int = 20  # lambda; with generations = 120 this is the GA's budget
+    generations: int = 120
+    trials: int = 1
+    seed: int = 0
+    sigma0_fraction: float = 0.25  # initial step size, as a fraction of the grid
+
+    def __post_init__(self):
+        for name in ("fibers_per_face", "population", "generations", "trials"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.population < 2:
+            raise ValueError(f"population must be at least 2, got {self.population}")
+
+    def to_dict(self):
+        return asdict(self)
+
+
+class GeneratorNormal:
+    """pycma's ``randn(lam, N)`` drawn from one trial's Generator (picklable, unlike a lambda)."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def __call__(self, *shape):
+        return self.rng.standard_normal(shape)
+
+
+@dataclass
+class CMAState:
+    generation: int
+    strategies: list
+    best_genomes: np.ndarray
+    best_errors: np.ndarray
+    best_tops: np.ndarray
+    history: list
+    memo: list
+    evaluations: int
+
+
+def to_genomes(x: np.ndarray, k: int, n: int) -> np.ndarray:
+    return np.clip(np.rint(x), 0, n - 1).astype(np.int64).reshape(len(x), 2, k, 4)
+
+
+class CMAES:
+    name = "cmaes"
+
+    def __init__(self, config: CMAConfig):
+        self.config = config
+
+    @property
+    def new_per_generation(self) -> int:
+        return self.config.population
+
+    def start(self, evaluator: Evaluator) -> CMAState:
+        c, n = self.config, evaluator.spec.diameter_voxels
+        strategies = []
+        for rng in trial_rngs(c.seed, c.trials):
+            x0 = rng.uniform(0, n - 1, size=8 * c.fibers_per_face)
+            opts = {"bounds": [0, n - 1], "popsize": c.population, "seed": np.nan, "randn": GeneratorNormal(rng),
+                    "verbose": -9, "verb_log": 0, "verb_disp": 0}
+            strategies.append(cma.CMAEvolutionStrategy(x0, c.sigma0_fraction * n, opts))
+        T = c.trials
+        state = CMAState(-1, strategies, np.zeros((T, 2, c.fibers_per_face, 4), np.int64), np.full(T, np.inf),
+                         np.zeros((T, n, n)), [], [dict() for _ in range(T)], 0)
+        return self.step(state, evaluator)
+
+    def step(self, state: CMAState, evaluator: Evaluator) -> CMAState:
+        c, n = self.config, evaluator.spec.diameter_voxels
+        xs = [np.array(es.ask()) for es in state.strategies]
+        genomes = [to_genomes(x, c.fibers_per_face, n) for x in xs]
+        errors, tops, new = evaluate_new(state.memo, genomes, evaluator, n)
+        for t, es in enumerate(state.strategies):
+            # A diverged sheet (inf) is told as a large finite error, which pycma needs.
+            es.tell(list(xs[t]), list(np.where(np.isfinite(errors[t]), errors[t], 1e3)))
+            k = int(np.argmin(errors[t]))
+            if errors[t, k] < state.best_errors[t]:
+                state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[t, k], genomes[t][k], tops[t, k]
+        state.generation += 1
+        state.evaluations += new
+        for t in range(c.trials):
+            finite = errors[t][np.isfinite(errors[t])]
+            state.history.append({"trial": t, "generation": state.generation,
+                                  "best_error": float(state.best_errors[t]),
+                                  "mean_error": float(finite.mean()) if len(finite) else float("inf"),
+                                  "evaluations": state.evaluations})
+        return state
+
+    def best(self, state: CMAState) -> list[dict]:
+        return [{"genome": state.best_genomes[t], "error": float(state.best_errors[t]), "top": state.best_tops[t]}
+                for t in range(len(state.best_errors))]
+
+
+__all__ = ["CMAES", "CMAConfig", "_key"]
