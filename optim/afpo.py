@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from sim import FiberPattern
+
 from .evaluate import Evaluator, genome_to_pattern
 from .ga import evaluate_new, mutate, random_genomes, trial_rngs
 
@@ -48,21 +50,16 @@ class AFPOConfig:
 
 
 def extra_objectives(genome: np.ndarray, names, n: int) -> np.ndarray:
+    """The extra objectives of one genome: fiber voxels (each fiber counted whole, as material used),
+    fibers touching the disc, and same-face pairs of fibers that share a voxel."""
     pattern = genome_to_pattern(genome)
-    out = []
-    for name in names:
-        if name == "length":
-            out.append(pattern.mask("top", n).sum() + pattern.mask("bottom", n).sum())
-        elif name == "count":
-            out.append(sum(1 for face in ("top", "bottom") for f in getattr(pattern, face)
-                           if type(pattern)(top=(f,)).mask("top", n).any()))
-        else:
-            total = 0
-            for face in ("top", "bottom"):
-                masks = [type(pattern)(top=(f,)).mask("top", n) for f in getattr(pattern, face)]
-                total += sum(int((masks[a] & masks[b]).any()) for a in range(len(masks)) for b in range(a))
-            out.append(total)
-    return np.array(out, dtype=np.float64)
+    masks = {face: [FiberPattern(top=(f,)).mask("top", n) for f in getattr(pattern, face)] for face in ("top", "bottom")}
+    values = {
+        "length": sum(int(m.sum()) for ms in masks.values() for m in ms),
+        "count": sum(int(m.any()) for ms in masks.values() for m in ms),
+        "crossings": sum(int((ms[a] & ms[b]).any()) for ms in masks.values() for a in range(len(ms)) for b in range(a)),
+    }
+    return np.array([values[name] for name in names], dtype=np.float64)
 
 
 def dominates(a: np.ndarray, b: np.ndarray) -> bool:

@@ -98,7 +98,8 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
         model_path = out / f"model_seed{seed}.zip"
         state_path = out / "rl_state.json"
         state = {"trial": seed, "sheets": 0, "best_error": float("inf"), "best_design": None, "history": []}
-        n_envs = max(1, min(num_envs, budget))
+        # All episodes run in lockstep and end together: a divisor of the budget ends exactly on it.
+        n_envs = max(d for d in range(1, min(num_envs, budget) + 1) if budget % d == 0)
         venv = SB3VecEnv.make(n_envs, target=target, fibers_per_face=fibers_per_face, diameter=spec.diameter_voxels,
                               relax=relax, device=device)
         venv.seed(seed)

@@ -113,10 +113,12 @@ SMALL_RUN = ["evolve", "--diameter", "15", "--population", "5", "--generations",
              "--fibers-per-face", "2", "--seed", "4"]
 
 
-def test_kill_and_resume_gives_the_uninterrupted_result(tmp_path):
+@pytest.mark.parametrize("method", ["ga", "cmaes"])
+def test_kill_and_resume_gives_the_uninterrupted_result(tmp_path, method):
     whole, killed = tmp_path / "whole", tmp_path / "killed"
-    assert cli(*SMALL_RUN, "--out", str(whole)).returncode == 0
-    proc = subprocess.Popen([sys.executable, "-m", "sim.cli", *SMALL_RUN, "--out", str(killed)],
+    run = SMALL_RUN + ["--method", method]
+    assert cli(*run, "--out", str(whole)).returncode == 0
+    proc = subprocess.Popen([sys.executable, "-m", "sim.cli", *run, "--out", str(killed)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     generation = -1
@@ -130,7 +132,7 @@ def test_kill_and_resume_gives_the_uninterrupted_result(tmp_path):
     proc.wait()
     assert 3 <= generation < 9, "the run should be killed part-way"
     assert json.loads((killed / "status.json").read_text())["state"] == "running"
-    resumed = cli(*SMALL_RUN, "--out", str(killed), "--resume")
+    resumed = cli(*run, "--out", str(killed), "--resume")
     assert resumed.returncode == 0, resumed.stderr
     for name in ("best.json", "history.json"):
         assert json.loads((killed / name).read_text()) == json.loads((whole / name).read_text())

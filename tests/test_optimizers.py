@@ -1,0 +1,163 @@
+"""CMA-ES, AFPO, RL and the equal-budget comparison."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from optim.afpo import AFPO, AFPOConfig, dominates, extra_objectives, pareto_fronts, survivors
+from optim.cmaes import CMAES, CMAConfig
+from optim.evaluate import Evaluator
+from sim import SheetSpec, simulate
+from sim.fibers import FiberPattern
+from sim.metrics import simulation_error
+
+TINY = SheetSpec(diameter_voxels=15)
+
+
+@pytest.fixture(scope="module")
+def known_target():
+    """The shape of a known design, so a perfect answer exists."""
+    design = FiberPattern(top=((0, 4, 14, 5), (0, 10, 14, 9)), bottom=((4, 0, 5, 14), (10, 0, 9, 14)))
+    return simulate(design, spec=TINY).top[0]
+
+
+def test_cmaes_reduces_the_error_of_its_own_seeded_start(known_target):
+    evaluator = Evaluator(known_target, TINY)
+    method = CMAES(CMAConfig(fibers_per_face=2, population=8, generations=8, seed=3))
+    state = method.start(evaluator)
+    first = state.best_errors[0]
+    for _ in range(7):
+        state = method.step(state, evaluator)
+    assert state.best_errors[0] < first
+    # The reported best is the simulator's error of the reported genome.
+    from optim.evaluate import genome_to_pattern
+    again = simulate(genome_to_pattern(state.best_genomes[0]), spec=TINY).top[0]
+    assert simulation_error(again, known_target) == pytest.approx(state.best_errors[0])
+    errors = [r["best_error"] for r in state.history]
+    assert errors == sorted(errors, reverse=True)
+
+
+def test_cmaes_trials_are_independent_and_seeded(known_target):
+    evaluator = Evaluator(known_target, TINY)
+
+    def run(trials):
+        method = CMAES(CMAConfig(fibers_per_face=2, population=6, generations=3, trials=trials, seed=9))
+        state = method.start(evaluator)
+        for _ in range(2):
+            state = method.step(state, evaluator)
+        return state
+
+    one, two = run(1), run(2)
+    np.testing.assert_array_equal(one.best_genomes[0], two.best_genomes[0])
+    assert one.best_errors[0] == two.best_errors[0]
+
+
+def test_pareto_logic_on_hand_made_tables():
+    assert dominates(np.array([1, 1]), np.array([1, 2]))
+    assert not dominates(np.array([1, 1]), np.array([1, 1]))
+    assert not dominates(np.array([0, 3]), np.array([1, 2]))
+    # (age, error): 0 and 2 trade off; 1 is dominated by 0; 3 is dominated by 1 and 0.
+    table = np.array([[0, 0.5], [1, 0.6], [3, 0.1], [2, 0.9]])
+    assert pareto_fronts(table) == [[0, 2], [1], [3]]
+    assert sorted(survivors(table, table[:, 1], 3)) == [0, 1, 2]
+    # The last front is cut by error: of the tied front {1, 3}, 1 has the lower error.
+    table = np.array([[0, 0.2], [1, 0.3], [1, 0.3], [0, 0.9]])
+    assert survivors(table, table[:, 1], 2) == [0, 1]
+
+
+def test_afpo_ages_and_newcomer(known_target):
+    evaluator = Evaluator(known_target, TINY)
+    method = AFPO(AFPOConfig(fibers_per_face=2, population=6, generations=3, seed=1))
+    state = method.start(evaluator)
+    assert (state.ages == 0).all()
+    best0 = state.errors.min()
+    state = method.step(state, evaluator)
+    assert state.ages.max() >= 1 and state.errors.min() <= best0
+    assert state.evaluations <= 12  # 6 initial + 6 new (5 children and 1 newcomer)
+
+
+def test_afpo_extra_objectives_and_front(known_target):
+    genome = np.array([[[0, 7, 14, 7], [7, 0, 7, 14]], [[0, 0, 1, 0], [3, 3, 3, 10]]])
+    length, count, crossings = extra_objectives(genome, ("length", "count", "crossings"), 15)
+    assert count == 3  # the (0,0)-(1,0) fiber misses the disc
+    assert crossings == 1  # the two top fibers share the centre voxel
+    assert length == 15 + 15 + 8
+    evaluator = Evaluator(known_target, TINY)
+    method = AFPO(AFPOConfig(fibers_per_face=2, population=6, generations=2, seed=2, objectives=("length", "count")))
+    state = method.step(method.start(evaluator), evaluator)
+    front = method.front(state)[0]
+    assert front and all({"error", "length", "count", "top", "bottom"} <= set(d) for d in front)
+    objs = np.array([[d["error"], d["length"], d["count"]] for d in front])
+    assert not any(dominates(objs[a], objs[b]) for a in range(len(objs)) for b in range(len(objs)))
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, timeout=900)
+
+
+def test_ppo_trains_through_the_cli_and_design_loads_it(tmp_path):
+    out = tmp_path / "ppo"
+    proc = cli("train", "--target", "saddle", "--diameter", "15", "--budget", "24", "--envs", "4", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    events = list((out / "tb").rglob("events.out.tfevents.*"))
+    assert events and all(e.stat().st_size > 0 for e in events)
+    best = json.loads((out / "best.json").read_text())
+    assert best["evaluations"] == 24 and np.isfinite(best["best_error"])
+    design_json = tmp_path / "design.json"
+    proc = cli("design", "--policy", str(out / "model_seed0.zip"), "--target", "monkey_saddle", "--out", str(design_json))
+    assert proc.returncode == 0, proc.stderr
+    assert "design in" in proc.stdout and "simulated error" in proc.stdout
+    design = json.loads(design_json.read_text())
+    assert len(design["top"]) == 5 and len(design["bottom"]) == 5 and design["error"] > 0
+    # A policy for the 15-voxel sheet does not fit the 50-voxel env: a clear error.
+    wrong = tmp_path / "other"
+    wrong.mkdir()
+    (wrong / "model_seed0.zip").write_bytes((out / "model_seed0.zip").read_bytes())
+    (wrong / "config.json").write_text(json.dumps({**json.loads((out / "config.json").read_text()),
+                                                   "diameter_voxels": 25}))
+    proc = cli("design", "--policy", str(wrong / "model_seed0.zip"), "--target", "saddle")
+    assert proc.returncode == 2 and "trained for another sheet" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_bad_policy_files_are_clear_errors(tmp_path):
+    proc = cli("design", "--policy", str(tmp_path / "none.zip"), "--target", "saddle")
+    assert proc.returncode == 2 and "no such policy file" in proc.stderr
+    junk = tmp_path / "junk.zip"
+    junk.write_bytes(b"not a zip")
+    (tmp_path / "config.json").write_text(json.dumps({"algo": "ppo", "fibers_per_face": 5, "diameter_voxels": 15}))
+    proc = cli("design", "--policy", str(junk), "--target", "saddle")
+    assert proc.returncode == 2 and "not a stable-baselines3 policy" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_compare_quick_writes_every_output(tmp_path):
+    out = tmp_path / "cmp"
+    proc = cli("compare", "--quick", "--targets", "saddle,monkey_saddle", "--methods", "ga,cmaes,afpo,ppo",
+               "--budget", "20", "--seeds", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((out / "compare.json").read_text())
+    assert {(r["target"], r["method"]) for r in rows} == {(t, m) for t in ("saddle", "monkey_saddle")
+                                                         for m in ("ga", "cmaes", "afpo", "ppo")}
+    for r in rows:
+        assert len(r["errors"]) == 2 and r["evaluations"] <= 2 * 20 and r["wall_s"] > 0
+        assert r["best_error"] <= r["mean_error"]
+    text = (out / "compare.md").read_text()
+    assert "| saddle | cmaes |" in text and "| monkey_saddle | ppo |" in text
+    for t in ("saddle", "monkey_saddle"):
+        assert (out / f"{t}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--methods", "ga,annealing"], "unknown method"),
+    (["--methods", "ga", "--budget", "3"], "below one generation"),
+])
+def test_compare_bad_input(tmp_path, args, message):
+    proc = cli("compare", "--quick", "--targets", "saddle", "--out", str(tmp_path / "c"), *args)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_evolve_unknown_method_is_a_clear_error(tmp_path):
+    proc = cli("evolve", "--quick", "--method", "tabu", "--out", str(tmp_path / "r"))
+    assert proc.returncode == 2 and "unknown method 'tabu'" in proc.stderr
