@@ -11,42 +11,30 @@ one face that share a voxel). With extras, ``best.json`` holds each trial's Pare
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from sim import FiberPattern
 
 from .evaluate import Evaluator, genome_to_pattern
-from .ga import evaluate_new, mutate, random_genomes, trial_rngs
+from .ga import SearchConfig, evaluate_new, mutate, random_genomes, record_history, trial_rngs
 
 EXTRAS = ("length", "count", "crossings")
 
 
 @dataclass(frozen=True, kw_only=True)
-class AFPOConfig:
-    fibers_per_face: int = 5
-    population: int = 20
-    generations: int = 120
-    trials: int = 1
-    seed: int = 0
+class AFPOConfig(SearchConfig):
     objectives: tuple = ()
 
     def __post_init__(self):
-        for name in ("fibers_per_face", "population", "generations", "trials"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if self.population < 2:
-            raise ValueError(f"population must be at least 2, got {self.population}")
+        super().__post_init__()
         unknown = set(self.objectives) - set(EXTRAS)
         if unknown:
             raise ValueError(f"unknown objective(s) {sorted(unknown)}; choose from {list(EXTRAS)}")
 
     def to_dict(self):
-        d = asdict(self)
-        d["objectives"] = list(self.objectives)
-        return d
+        return {**super().to_dict(), "objectives": list(self.objectives)}
 
 
 def extra_objectives(genome: np.ndarray, names, n: int) -> np.ndarray:
@@ -155,12 +143,8 @@ class AFPO:
     def _record(self, state):
         trials = len(state.population)
         previous = [row["best_error"] for row in state.history[-trials:]] if state.history else [np.inf] * trials
-        for t in range(trials):
-            finite = state.errors[t][np.isfinite(state.errors[t])]
-            best = float(min(state.errors[t].min(), previous[t]))
-            state.history.append({"trial": t, "generation": state.generation, "best_error": best,
-                                  "mean_error": float(finite.mean()) if len(finite) else float("inf"),
-                                  "evaluations": state.evaluations})
+        best = np.minimum(state.errors.min(axis=1), previous)
+        record_history(state.history, state.generation, best, state.errors, state.evaluations)
 
     def best(self, state: AFPOState) -> list[dict]:
         out = []

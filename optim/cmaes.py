@@ -8,34 +8,20 @@ pycma as its ``randn``), so trials are independent and checkpoints resume exactl
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import cma
 import numpy as np
 
 from .evaluate import Evaluator
-from .ga import _key, evaluate_new, trial_rngs
+from .ga import SearchConfig, evaluate_new, record_history, trial_rngs
 
 
 @dataclass(frozen=True, kw_only=True)
-class CMAConfig:
-    fibers_per_face: int = 5
-    population: int = 20  # lambda; with generations = 120 this is the GA's budget
-    generations: int = 120
-    trials: int = 1
-    seed: int = 0
+class CMAConfig(SearchConfig):
+    """population is pycma's lambda: with 120 generations the GA's budget."""
+
     sigma0_fraction: float = 0.25  # initial step size, as a fraction of the grid
-
-    def __post_init__(self):
-        for name in ("fibers_per_face", "population", "generations", "trials"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if self.population < 2:
-            raise ValueError(f"population must be at least 2, got {self.population}")
-
-    def to_dict(self):
-        return asdict(self)
 
 
 class GeneratorNormal:
@@ -100,17 +86,10 @@ class CMAES:
                 state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[t, k], genomes[t][k], tops[t, k]
         state.generation += 1
         state.evaluations += new
-        for t in range(c.trials):
-            finite = errors[t][np.isfinite(errors[t])]
-            state.history.append({"trial": t, "generation": state.generation,
-                                  "best_error": float(state.best_errors[t]),
-                                  "mean_error": float(finite.mean()) if len(finite) else float("inf"),
-                                  "evaluations": state.evaluations})
+        record_history(state.history, state.generation, state.best_errors, errors, state.evaluations)
         return state
 
     def best(self, state: CMAState) -> list[dict]:
         return [{"genome": state.best_genomes[t], "error": float(state.best_errors[t]), "top": state.best_tops[t]}
                 for t in range(len(state.best_errors))]
 
-
-__all__ = ["CMAES", "CMAConfig", "_key"]

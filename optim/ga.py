@@ -16,7 +16,9 @@ from .evaluate import Evaluator
 
 
 @dataclass(frozen=True, kw_only=True)
-class GAConfig:
+class SearchConfig:
+    """Settings every optimizer shares; its own dataclass adds the rest."""
+
     fibers_per_face: int = 5
     population: int = 20
     generations: int = 120
@@ -35,6 +37,20 @@ class GAConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GAConfig(SearchConfig):
+    """The paper's GA: population 20, 120 generations (the initial one included), one elite."""
+
+
+def record_history(history: list, generation: int, best: np.ndarray, errors: np.ndarray, evaluations: int):
+    """One row per trial: best error so far, mean error of the generation's finite errors."""
+    for t in range(len(best)):
+        finite = errors[t][np.isfinite(errors[t])]
+        history.append({"trial": t, "generation": generation, "best_error": float(best[t]),
+                        "mean_error": float(finite.mean()) if len(finite) else float("inf"),
+                        "evaluations": evaluations})
 
 
 def trial_rngs(seed: int, trials: int) -> list[np.random.Generator]:
@@ -86,17 +102,6 @@ def _key(genome: np.ndarray) -> bytes:
     return np.ascontiguousarray(genome, dtype=np.int16).tobytes()
 
 
-def memo_to_arrays(memo: dict, shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    keys = np.array([np.frombuffer(k, dtype=np.int16).reshape(shape) for k in memo]).reshape((-1,) + tuple(shape))
-    errors = np.array([v[0] for v in memo.values()], dtype=np.float64)
-    tops = np.array([v[1] for v in memo.values()], dtype=np.float32)
-    return keys, errors, tops
-
-
-def memo_from_arrays(keys, errors, tops) -> dict:
-    return {_key(k): (float(e), t.astype(np.float64)) for k, e, t in zip(keys, errors, tops)}
-
-
 def evaluate_new(state_memo, genomes_per_trial, evaluator: Evaluator, n):
     """Errors and tops for each trial's genomes, simulating only genomes never evaluated before
     (elites, repeats), all trials' new ones in one batch."""
@@ -139,13 +144,7 @@ def step(state: GAState, evaluator: Evaluator) -> GAState:
 
 
 def _record(state: GAState):
-    for t in range(len(state.population)):
-        finite = state.errors[t][np.isfinite(state.errors[t])]
-        state.history.append({
-            "trial": t, "generation": state.generation, "best_error": float(state.errors[t].min()),
-            "mean_error": float(finite.mean()) if len(finite) else float("inf"),
-            "evaluations": state.evaluations,
-        })
+    record_history(state.history, state.generation, state.errors.min(axis=1), state.errors, state.evaluations)
 
 
 class GA:
