@@ -161,3 +161,27 @@ def test_compare_bad_input(tmp_path, args, message):
 def test_evolve_unknown_method_is_a_clear_error(tmp_path):
     proc = cli("evolve", "--quick", "--method", "tabu", "--out", str(tmp_path / "r"))
     assert proc.returncode == 2 and "unknown method 'tabu'" in proc.stderr
+
+
+def test_rl_resumes_from_its_checkpoint(tmp_path):
+    from optim.rl import train
+
+    out = tmp_path / "ppo"
+    first = train(out, "saddle", budget=16, spec=TINY, num_envs=4, checkpoint_every=8, progress=False)
+    assert first["evaluations"] == 16
+    (out / "model_seed0.done").unlink()  # as if killed after the last checkpoint
+    state = json.loads((out / "rl_state.json").read_text())
+    assert state["sheets"] == 16 and state["trial"] == 0
+    again = train(out, "saddle", budget=24, spec=TINY, num_envs=4, resume=True, progress=False)
+    assert again["evaluations"] == 24  # continued from 16, not from 0
+    assert again["best_error"] <= first["best_error"]
+    with pytest.raises(ValueError, match="already holds a run"):
+        train(out, "saddle", budget=8, spec=TINY, progress=False)
+
+
+def test_sac_trains_on_the_box_actions(tmp_path):
+    from optim.rl import train
+
+    summary = train(tmp_path / "sac", "saddle", budget=8, algo="sac", spec=TINY, num_envs=4, progress=False)
+    assert summary["method"] == "sac" and summary["evaluations"] == 8
+    assert (tmp_path / "sac" / "model_seed0.zip").exists()
