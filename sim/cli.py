@@ -20,17 +20,13 @@ def _device(name: str) -> str:
 def cmd_simulate(args) -> int:
     from tqdm import tqdm
 
-    from .fibers import DesignError, load_designs
+    from .fibers import load_designs
     from .plot import save_heights
     from .simulate import simulate
     from .spec import RelaxConfig, SheetSpec
 
     spec = SheetSpec(diameter_voxels=args.diameter)
-    try:
-        designs = load_designs(args.design, spec.diameter_voxels)
-    except DesignError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    designs = load_designs(args.design, spec.diameter_voxels)
     config = RelaxConfig(max_steps=args.max_steps)
     device = _device(args.device)
     with tqdm(total=config.max_steps, desc=f"simulating {len(designs)} sheet(s)", unit="step") as bar:
@@ -83,26 +79,21 @@ def make_method(name: str, **settings):
 
 
 def cmd_evolve(args) -> int:
-    from optim.run import RunError, evolve
+    from optim.run import evolve
     from sim.spec import RelaxConfig, SheetSpec
-    from sim.targets import TargetError
 
     preset = QUICK if args.quick else PAPER
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
-    try:
-        objectives = [o for o in (args.objectives or "").split(",") if o]
-        method = make_method(args.method, fibers_per_face=k, population=pick("population"),
-                             generations=pick("generations"), trials=pick("trials"), seed=args.seed,
-                             objectives=objectives)
-        if objectives and args.method != "afpo":
-            raise ValueError("--objectives applies to --method afpo only")
-        spec = SheetSpec(diameter_voxels=pick("diameter"))
-        summary = evolve(args.out, args.target, method, spec, RelaxConfig(max_steps=args.max_steps),
-                         _device(args.device), resume=args.resume, budget=args.budget)
-    except (RunError, TargetError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    objectives = [o for o in (args.objectives or "").split(",") if o]
+    if objectives and args.method != "afpo":
+        raise ValueError("--objectives applies to --method afpo only")
+    method = make_method(args.method, fibers_per_face=k, population=pick("population"),
+                         generations=pick("generations"), trials=pick("trials"), seed=args.seed,
+                         objectives=objectives)
+    spec = SheetSpec(diameter_voxels=pick("diameter"))
+    summary = evolve(args.out, args.target, method, spec, RelaxConfig(max_steps=args.max_steps),
+                     _device(args.device), resume=args.resume, budget=args.budget)
     print(f"best design: trial {summary['best_trial']}, simulation error {summary['best_error']:.2%} "
           f"after {summary['evaluations']} simulated sheets")
     print(f"results in {args.out}/ (best.json, heights.png, fibers.png, error.png, history.csv, tb/)")
@@ -126,14 +117,12 @@ def cmd_report(args) -> int:
 def cmd_capture(args) -> int:
     from hardware.capture import CameraError
     from hardware.pipeline import run_capture
-    from hardware.register import MarkerError
-    from .fibers import DesignError
     from .spec import SheetSpec
 
     try:
         report = run_capture(args.out, args.design, args.baseline, args.inflated, live=args.live, trial=args.trial,
                              spec=SheetSpec(diameter_voxels=args.diameter), device=_device(args.device))
-    except (CameraError, MarkerError, DesignError, ValueError) as exc:
+    except CameraError as exc:  # a RuntimeError; bad designs and markers are ValueErrors, reported by main()
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"transfer error {report['transfer_error']:.2%} (without removing the resting tilt: "
@@ -144,15 +133,11 @@ def cmd_capture(args) -> int:
 
 def cmd_template(args) -> int:
     from hardware.template import write_pdf, write_svg
-    from .fibers import DesignError, load_designs
+    from .fibers import load_designs
     from .spec import SheetSpec
 
     spec = SheetSpec(diameter_voxels=args.diameter)
-    try:
-        designs = load_designs(args.design, spec.diameter_voxels)
-    except DesignError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    designs = load_designs(args.design, spec.diameter_voxels)
     if not 0 <= args.index < len(designs):
         print(f"error: {args.design} holds {len(designs)} design(s); there is no design {args.index}", file=sys.stderr)
         return 2
@@ -167,17 +152,12 @@ def cmd_template(args) -> int:
 
 def cmd_train(args) -> int:
     from optim.rl import train
-    from sim.targets import TargetError
     from .spec import RelaxConfig, SheetSpec
 
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
-    try:
-        summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k,
-                        algo=args.algo, spec=SheetSpec(diameter_voxels=args.diameter), relax=RelaxConfig(),
-                        device=_device(args.device), num_envs=args.envs, resume=args.resume)
-    except (TargetError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k,
+                    algo=args.algo, spec=SheetSpec(diameter_voxels=args.diameter), relax=RelaxConfig(),
+                    device=_device(args.device), num_envs=args.envs, resume=args.resume)
     print(f"best design seen in training: {summary['best_error']:.2%} after {summary['evaluations']} simulated sheets")
     print(f"policies and TensorBoard logs in {args.out}/ (model_seed*.zip, tb/)")
     return 0
@@ -186,14 +166,9 @@ def cmd_train(args) -> int:
 def cmd_design(args) -> int:
     import json
 
-    from optim.rl import PolicyError, design
-    from sim.targets import TargetError
+    from optim.rl import design
 
-    try:
-        result = design(args.policy, args.target, device=_device(args.device))
-    except (PolicyError, TargetError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    result = design(args.policy, args.target, device=_device(args.device))
     print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%} "
           f"({result['total_s']:.2f} s with the simulation)")
     if args.out:
@@ -204,19 +179,14 @@ def cmd_design(args) -> int:
 
 def cmd_compare(args) -> int:
     from optim.compare import compare
-    from sim.targets import TargetError
     from .spec import RelaxConfig, SheetSpec
 
     budget = args.budget if args.budget is not None else (40 if args.quick else 2400)
     seeds = args.seeds if args.seeds is not None else (2 if args.quick else 3)
     diameter = args.diameter if args.diameter is not None else (15 if args.quick else 50)
     population = 10 if args.quick else 20
-    try:
-        rows = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
-                       SheetSpec(diameter_voxels=diameter), RelaxConfig(), _device(args.device))
-    except (TargetError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    rows = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
+                   SheetSpec(diameter_voxels=diameter), RelaxConfig(), _device(args.device))
     print((args.out / "compare.md").read_text())
     return 0 if rows else 1
 
@@ -313,7 +283,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as exc:  # bad settings or inputs: a clear message, not a traceback
+    except ValueError as exc:  # every bad setting or input (DesignError, TargetError, RunError, ...): no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
