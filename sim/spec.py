@@ -12,7 +12,9 @@ class SheetSpec:
 
     Voxel (i, j) is in the disc iff (i - c)^2 + (j - c)^2 < (n/2)^2 with c = (n - 1)/2.
     Layer 0 is the bottom face, 1 the expanding middle layer, 2 the top face.
-    Poisson's ratio is 0 (as in the paper), so no volume coupling is modelled.
+    Poisson's ratio is 0 (as in the paper), so no volume coupling is modelled. With no gravity and no
+    contact the static equilibrium does not depend on the density: the relaxation uses stiffness-scaled
+    masses instead, and ``density_kg_m3`` is kept only as a description of the material.
     """
 
     diameter_voxels: int = 50
