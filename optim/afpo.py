@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim import FiberPattern
+from sim.fibers import fiber_mask
 
 from .evaluate import Evaluator, genome_to_pattern
 from .ga import SearchConfig, evaluate_new, mutate, random_genomes, record_history, trial_rngs
@@ -41,7 +41,7 @@ def extra_objectives(genome: np.ndarray, names, n: int) -> np.ndarray:
     """The extra objectives of one genome: fiber voxels (each fiber counted whole, as material used),
     fibers touching the disc, and same-face pairs of fibers that share a voxel."""
     pattern = genome_to_pattern(genome)
-    masks = {face: [FiberPattern(top=(f,)).mask("top", n) for f in getattr(pattern, face)] for face in ("top", "bottom")}
+    masks = {face: [fiber_mask(f, n) for f in getattr(pattern, face)] for face in ("top", "bottom")}
     values = {
         "length": sum(int(m.sum()) for ms in masks.values() for m in ms),
         "count": sum(int(m.any()) for ms in masks.values() for m in ms),

@@ -1,4 +1,4 @@
-"""``fibersheet evolve``: a GA run with a run folder, per-generation checkpoints and resume.
+"""``fibersheet evolve``: an optimizer run (GA, CMA-ES, AFPO) with a run folder, per-generation checkpoints and resume.
 
 Run folder:
     config.json          every setting, the seed, the package version, the device
@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from sim import RelaxConfig, SheetSpec
+from sim.fibers import fiber_mask
 from sim.targets import load_target
 
 from . import plots
 from .evaluate import Evaluator, genome_to_pattern
-from .ga import GA
 from .tb import ScalarWriter
 
 
@@ -65,8 +65,6 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
 
     budget: stop before a generation would take the simulated sheets past this many.
     """
-    if not hasattr(method, "start"):  # a bare GAConfig
-        method = GA(method)
     ga = method.config
     from tqdm import tqdm
 
@@ -141,7 +139,8 @@ def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method) -> 
     patterns = [genome_to_pattern(b["genome"]) for b in best]
     designs = []
     for t, (b, pattern) in enumerate(zip(best, patterns)):
-        effective = {f: sum(1 for f_ in getattr(pattern, f) if _on_disc(f_, spec.diameter_voxels)) for f in ("top", "bottom")}
+        effective = {face: sum(1 for f in getattr(pattern, face) if fiber_mask(f, spec.diameter_voxels).any())
+                     for face in ("top", "bottom")}
         designs.append({"trial": t, "error": b["error"], **pattern.to_dict(), "fibers_on_disc": effective})
     overall = int(np.argmin([d["error"] for d in designs]))
     summary = {"method": method.name, "best_trial": overall, "best_error": designs[overall]["error"],
@@ -162,8 +161,3 @@ def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method) -> 
     plots.error_curve(out / "error.png", gens, best)
     return summary
 
-
-def _on_disc(fiber, n) -> bool:
-    from sim.fibers import FiberPattern
-
-    return bool(FiberPattern(top=(tuple(fiber),)).mask("top", n).any())

@@ -47,6 +47,14 @@ def bresenham(x0: int, y0: int, x1: int, y1: int) -> list[tuple[int, int]]:
             y0 += sy
 
 
+def fiber_mask(fiber, n: int = 50) -> np.ndarray:
+    """bool (n, n): the voxels of one fiber (x0, y0, x1, y1) that lie inside the disc."""
+    out = np.zeros((n, n), dtype=bool)
+    for x, y in bresenham(*fiber):
+        out[x, y] = True
+    return out & disc_mask(n)
+
+
 def _as_int(value, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise DesignError(f"{where}: coordinate {value!r} is not a number")
@@ -104,10 +112,9 @@ class FiberPattern:
     def mask(self, face: str, n: int = 50) -> np.ndarray:
         """bool (n, n): the face's voxels that lie under a fiber (inside the disc)."""
         out = np.zeros((n, n), dtype=bool)
-        for x0, y0, x1, y1 in getattr(self, face):
-            for x, y in bresenham(x0, y0, x1, y1):
-                out[x, y] = True
-        return out & disc_mask(n)
+        for fiber in getattr(self, face):
+            out |= fiber_mask(fiber, n)
+        return out
 
     def mirrored_x(self, n: int = 50) -> "FiberPattern":
         """The pattern reflected across the plane x = c (i -> n - 1 - i)."""
