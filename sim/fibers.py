@@ -12,6 +12,7 @@ import json
 import math
 import numbers
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,12 @@ def bresenham(x0: int, y0: int, x1: int, y1: int) -> list[tuple[int, int]]:
 
 def fiber_mask(fiber, n: int = 50) -> np.ndarray:
     """bool (n, n): the voxels of one fiber (x0, y0, x1, y1) that lie inside the disc."""
+    return _fiber_mask(tuple(int(v) for v in fiber), n).copy()
+
+
+@lru_cache(maxsize=65536)
+def _fiber_mask(fiber: Fiber, n: int) -> np.ndarray:
+    # An optimizer keeps re-drawing the fibers of its parents: rasterize each one once.
     out = np.zeros((n, n), dtype=bool)
     for x, y in bresenham(*fiber):
         out[x, y] = True
@@ -124,6 +131,16 @@ class FiberPattern:
     def swapped(self) -> "FiberPattern":
         """Top fibers moved to the bottom face and bottom fibers to the top."""
         return FiberPattern(self.bottom, self.top)
+
+
+def design_list(designs) -> list:
+    """A batch of designs from one design (FiberPattern, dict or name) or a sequence of them; never empty."""
+    if isinstance(designs, (FiberPattern, dict, str)):
+        designs = [designs]
+    designs = list(designs)
+    if not designs:
+        raise ValueError("need at least one design to simulate")
+    return designs
 
 
 def hand_saddle(n: int = 50) -> FiberPattern:

@@ -21,6 +21,11 @@ SLOTS = 6
 
 def disc_mask(n: int) -> np.ndarray:
     """bool (n, n): voxel (i, j) is in the disc iff (i - c)^2 + (j - c)^2 < (n/2)^2, c = (n - 1)/2."""
+    return _disc_mask(n).copy()
+
+
+@lru_cache(maxsize=16)
+def _disc_mask(n: int) -> np.ndarray:
     c = (n - 1) / 2.0
     i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     return (i - c) ** 2 + (j - c) ** 2 < (n / 2.0) ** 2
@@ -37,8 +42,8 @@ class Grid:
         cells: int32 (V, 3), the (layer, i, j) of each voxel.
         bond_neg, bond_pos: int32 (nb,), the voxels at the low and high end of each bond.
         bond_axis: int32 (nb,), 0 = x, 1 = y, 2 = z.
-        voxel_bond: int32 (V, 6), the bond in each direction slot or -1.
-        voxel_side: int32 (V, 6), 0 if the voxel is the bond's low end, 1 if its high end.
+        voxel_nbr: int32 (V, 6), the neighbour in each direction slot (-x, +x, -y, +y, -z, +z) or -1. In an odd
+            slot the voxel is the low end of the bond, in an even slot its high end.
     """
 
     n: int
@@ -48,8 +53,7 @@ class Grid:
     bond_neg: np.ndarray
     bond_pos: np.ndarray
     bond_axis: np.ndarray
-    voxel_bond: np.ndarray
-    voxel_side: np.ndarray
+    voxel_nbr: np.ndarray
 
     @property
     def voxel_count(self) -> int:
@@ -95,14 +99,12 @@ def make_grid(n: int) -> Grid:
     bond_pos = np.array(pos, dtype=np.int32)
     bond_axis = np.array(axis, dtype=np.int32)
 
-    voxel_bond = np.full((len(cells), SLOTS), -1, dtype=np.int32)
-    voxel_side = np.zeros((len(cells), SLOTS), dtype=np.int32)
-    for k, (a, p, q) in enumerate(zip(bond_axis, bond_neg, bond_pos)):
-        voxel_bond[p, 2 * a + 1], voxel_side[p, 2 * a + 1] = k, 0  # the +axis neighbour of the low end
-        voxel_bond[q, 2 * a], voxel_side[q, 2 * a] = k, 1  # the -axis neighbour of the high end
-    for arr in (mask, index, cells, bond_neg, bond_pos, bond_axis, voxel_bond, voxel_side):
+    voxel_nbr = np.full((len(cells), SLOTS), -1, dtype=np.int32)
+    voxel_nbr[bond_neg, 2 * bond_axis + 1] = bond_pos
+    voxel_nbr[bond_pos, 2 * bond_axis] = bond_neg
+    for arr in (mask, index, cells, bond_neg, bond_pos, bond_axis, voxel_nbr):
         arr.setflags(write=False)
-    return Grid(n, mask, index, cells, bond_neg, bond_pos, bond_axis, voxel_bond, voxel_side)
+    return Grid(n, mask, index, cells, bond_neg, bond_pos, bond_axis, voxel_nbr)
 
 
 def marker_blocks(n: int) -> np.ndarray:

@@ -60,158 +60,185 @@ def rotvec_to_quat(r: wp.vec3):
     return wp.quat_from_axis_angle(r / angle, angle)
 
 
+@wp.func
+def series_modulus(e_lo: float, e_hi: float):
+    # Voxelyze's modulus of a bond between two materials: springs in series.
+    return 2.0 * e_lo * e_hi / (e_lo + e_hi)
+
+
 @wp.kernel
-def bond_forces(
-    disp: wp.array2d(dtype=wp.vec3d),
-    rot: wp.array2d(dtype=wp.quat),
-    bond_neg: wp.array(dtype=wp.int32),
-    bond_pos: wp.array(dtype=wp.int32),
-    bond_axis: wp.array(dtype=wp.int32),
-    bond_modulus: wp.array2d(dtype=float),
-    growth: wp.array2d(dtype=float),
-    actuation: wp.array(dtype=float),
-    voxel_size: float,
-    divergence_strain: float,
-    done: wp.array(dtype=wp.int32),
-    f_neg: wp.array2d(dtype=wp.vec3),
-    m_neg: wp.array2d(dtype=wp.vec3),
-    m_pos: wp.array2d(dtype=wp.vec3),
-    overstrained: wp.array(dtype=wp.int32),
+def voxel_masses(
+    voxel_nbr: wp.array2d(dtype=wp.int32),
+    modulus: wp.array2d(dtype=float),
+    translation_row: float,
+    rotation_row: float,
+    mass: wp.array2d(dtype=float),
+    inertia: wp.array2d(dtype=float),
 ):
-    """Beam force and moments of every bond, in world axes.
+    """Stiffness-scaled mass and inertia of each voxel: its bonds' summed E times a Gershgorin row bound."""
+    b, v = wp.tid()
+    total = float(0.0)
+    for slot in range(6):
+        other = voxel_nbr[v, slot]
+        if other >= 0:
+            total += series_modulus(modulus[b, v], modulus[b, other])
+    mass[b, v] = total * translation_row
+    inertia[b, v] = total * rotation_row
+
+
+@wp.func
+def beam(
+    q_lo: wp.quat,
+    q_hi: wp.quat,
+    x_lo: wp.vec3d,
+    x_hi: wp.vec3d,
+    e_lo: float,
+    e_hi: float,
+    g_lo: float,
+    g_hi: float,
+    axis: int,
+    size: float,
+    actuation: float,
+):
+    """Beam force on the low end and the two end moments of one bond, in world axes; and its axial strain.
 
     The beam is read in the bond's mid frame: the low-end voxel's orientation turned by half of the high
     end's rotation relative to it, so that both ends are treated alike (mirror images give mirror
     images). In that frame, with the bond axis on local x, d is the high end's offset and the two ends
-    are turned by -t/2 and +t/2. With E the bond's series modulus and L the nominal voxel size, the
-    stiffness terms are Voxelyze's: axial E L^2 / L_rest (the rest length follows both voxels' current
-    sizes), shear b1 = E L, coupling b2 = E L^2 / 2, bending b3 = E L^3 / 6, torsion a2 = E L^3 / 12
-    (Poisson's ratio 0). For small turns this equals Voxelyze's small-angle beam read in the low end's
-    frame. The high end gets the opposite force. Voxelyze's two end moments do not balance the force
-    couple once the bond is stretched or sheared, which makes a free body spin; the imbalance is split
-    evenly between the two ends so that every bond conserves linear and angular momentum exactly.
+    are turned by -t/2 and +t/2. With E the series modulus of the two ends (Voxelyze's 2 E1 E2 / (E1 + E2))
+    and L the nominal voxel size, the stiffness terms are Voxelyze's: axial E L^2 / L_rest (the rest length
+    follows both voxels' current sizes, which grow by g * actuation), shear b1 = E L, coupling b2 = E L^2 / 2,
+    bending b3 = E L^3 / 6, torsion a2 = E L^3 / 12 (Poisson's ratio 0). For small turns this equals
+    Voxelyze's small-angle beam read in the low end's frame. The high end gets the opposite force.
+    Voxelyze's two end moments do not balance the force couple once the bond is stretched or sheared, which
+    makes a free body spin; the imbalance is split evenly between the two ends so that every bond conserves
+    linear and angular momentum exactly.
     """
-    b, k = wp.tid()
-    if done[b] != 0:
-        return
-    n = bond_neg[k]
-    p = bond_pos[k]
-    axis = bond_axis[k]
-    size = voxel_size
-    qn = rot[b, n]
-    turn = quat_to_rotvec(wp.quat_inverse(qn) * rot[b, p])
-    mid = qn * rotvec_to_quat(0.5 * turn)
+    turn = quat_to_rotvec(wp.quat_inverse(q_lo) * q_hi)
+    mid = q_lo * rotvec_to_quat(0.5 * turn)
     # Displacements are kept in float64 so that neighbour differences stay exact to well below a micrometre.
-    offset = axis_vector(axis) * size + wp.vec3(disp[b, p] - disp[b, n])
+    offset = axis_vector(axis) * size + wp.vec3(x_hi - x_lo)
     d = to_bond_frame(wp.quat_rotate_inv(mid, offset), axis)
     t = to_bond_frame(turn, axis)
 
-    rest = size * (1.0 + 0.5 * (growth[b, n] + growth[b, p]) * actuation[b])
+    rest = size * (1.0 + 0.5 * (g_lo + g_hi) * actuation)
     strain = d[0] / rest - 1.0
-    if not (wp.abs(strain) < divergence_strain):
-        overstrained[b] = 1
-
-    e = bond_modulus[b, k]
+    e = series_modulus(e_lo, e_hi)
     b1 = e * size
     b2 = 0.5 * e * size * size
     half_b3 = e * size * size * size / 12.0
     a2 = e * size * size * size / 12.0
     force = wp.vec3(e * size * size * strain, b1 * d[1], b1 * d[2])
-    moment_n = wp.vec3(a2 * t[0], -b2 * d[2] + half_b3 * t[1], b2 * d[1] + half_b3 * t[2])
-    moment_p = wp.vec3(-a2 * t[0], -b2 * d[2] - half_b3 * t[1], b2 * d[1] - half_b3 * t[2])
-    imbalance = moment_n + moment_p - wp.cross(d, force)
-    moment_n = moment_n - 0.5 * imbalance
-    moment_p = moment_p - 0.5 * imbalance
-
-    f_neg[b, k] = wp.quat_rotate(mid, from_bond_frame(force, axis))
-    m_neg[b, k] = wp.quat_rotate(mid, from_bond_frame(moment_n, axis))
-    m_pos[b, k] = wp.quat_rotate(mid, from_bond_frame(moment_p, axis))
-
-
-@wp.kernel
-def gather_forces(
-    voxel_bond: wp.array2d(dtype=wp.int32),
-    voxel_side: wp.array2d(dtype=wp.int32),
-    f_neg: wp.array2d(dtype=wp.vec3),
-    m_neg: wp.array2d(dtype=wp.vec3),
-    m_pos: wp.array2d(dtype=wp.vec3),
-    done: wp.array(dtype=wp.int32),
-    force: wp.array2d(dtype=wp.vec3),
-    moment: wp.array2d(dtype=wp.vec3),
-):
-    """Sum each voxel's bond forces in a fixed slot order: no atomics, the same result on every run."""
-    b, v = wp.tid()
-    if done[b] != 0:
-        return
-    f = wp.vec3()
-    m = wp.vec3()
-    for s in range(6):
-        k = voxel_bond[v, s]
-        if k >= 0:
-            if voxel_side[v, s] == 0:
-                f = f + f_neg[b, k]
-                m = m + m_neg[b, k]
-            else:
-                f = f - f_neg[b, k]
-                m = m + m_pos[b, k]
-    force[b, v] = f
-    moment[b, v] = m
+    moment_lo = wp.vec3(a2 * t[0], -b2 * d[2] + half_b3 * t[1], b2 * d[1] + half_b3 * t[2])
+    moment_hi = wp.vec3(-a2 * t[0], -b2 * d[2] - half_b3 * t[1], b2 * d[1] - half_b3 * t[2])
+    imbalance = moment_lo + moment_hi - wp.cross(d, force)
+    moment_lo = moment_lo - 0.5 * imbalance
+    moment_hi = moment_hi - 0.5 * imbalance
+    return (
+        wp.quat_rotate(mid, from_bond_frame(force, axis)),
+        wp.quat_rotate(mid, from_bond_frame(moment_lo, axis)),
+        wp.quat_rotate(mid, from_bond_frame(moment_hi, axis)),
+        strain,
+    )
 
 
-@wp.kernel
-def partial_sums(
-    force: wp.array2d(dtype=wp.vec3),
-    moment: wp.array2d(dtype=wp.vec3),
-    vel: wp.array2d(dtype=wp.vec3),
-    omega: wp.array2d(dtype=wp.vec3),
-    mass: wp.array2d(dtype=float),
-    inertia: wp.array2d(dtype=float),
-    voxel_size: float,
-    voxel_count: int,
-    chunks: int,
-    done: wp.array(dtype=wp.int32),
-    power: wp.array2d(dtype=float),
-    kinetic: wp.array2d(dtype=float),
-    drive: wp.array2d(dtype=float),
-    residual: wp.array2d(dtype=float),
-):
-    """Per-sheet sums over a fixed strided chunk of voxels (deterministic two-level reduction).
+def _voxel_loads_kernel(blocks: bool):
+    """The force kernel, reducing its sums per block of threads (CUDA) or per voxel (CPU)."""
 
-    power = F.v + M.w, kinetic = m v^2 + J w^2, drive = F^2/m + M^2/J, and residual = the largest
-    |F|/(m L) or |M|/J: with the stiffness-scaled masses this is the step each voxel would take alone.
-    """
-    b, r = wp.tid()
-    if done[b] != 0:
-        return
-    p = float(0.0)
-    ke = float(0.0)
-    dr = float(0.0)
-    res = float(0.0)
-    for v in range(r, voxel_count, chunks):
-        f = force[b, v]
-        m = moment[b, v]
-        u = vel[b, v]
-        w = omega[b, v]
-        mv = mass[b, v]
-        jv = inertia[b, v]
-        p += wp.dot(f, u) + wp.dot(m, w)
-        ke += mv * wp.dot(u, u) + jv * wp.dot(w, w)
-        dr += wp.dot(f, f) / mv + wp.dot(m, m) / jv
-        res = wp.max(res, wp.max(wp.length(f) / (mv * voxel_size), wp.length(m) / jv))
-    power[b, r] = p
-    kinetic[b, r] = ke
-    drive[b, r] = dr
-    residual[b, r] = res
+    def voxel_loads(
+        disp: wp.array2d(dtype=wp.vec3d),
+        rot: wp.array2d(dtype=wp.quat),
+        vel: wp.array2d(dtype=wp.vec3),
+        omega: wp.array2d(dtype=wp.vec3),
+        voxel_nbr: wp.array2d(dtype=wp.int32),
+        modulus: wp.array2d(dtype=float),
+        growth: wp.array2d(dtype=float),
+        mass: wp.array2d(dtype=float),
+        inertia: wp.array2d(dtype=float),
+        actuation: wp.array(dtype=float),
+        voxel_size: float,
+        voxel_count: int,
+        divergence_strain: float,
+        done: wp.array(dtype=wp.int32),
+        force: wp.array2d(dtype=wp.vec3),
+        moment: wp.array2d(dtype=wp.vec3),
+        sums: wp.array2d(dtype=wp.vec4),
+        overstrained: wp.array(dtype=wp.int32),
+    ):
+        """Each voxel's net force and moment from its (up to six) beams, and its block's share of the sheet sums.
+
+        Launched over (B, V rounded up to whole blocks), one thread per voxel. Every bond is evaluated by both of
+        its voxels through the same call with the same arguments, so the two ends get exactly opposite forces:
+        no per-bond scratch and no atomics, and the result does not depend on the launch. Each block then
+        reduces, in a fixed tree, power = F.v + M.w, kinetic = m v^2 + J w^2, drive = F^2/m + M^2/J and the
+        residual = the largest |F|/(m L) or |M|/J (with the stiffness-scaled masses, the step each voxel would
+        take alone), into sums[b, block]; fire_control adds the blocks up in order. On the CPU each voxel writes
+        its own entry instead: Warp's CPU tiles are one thread wide, and their one shared arena would keep two
+        threads from stepping two shards at once.
+        """
+        b, v = wp.tid()
+        if done[b] != 0:  # the same for a whole block: blocks never straddle two sheets
+            return
+        power = float(0.0)
+        kinetic = float(0.0)
+        drive = float(0.0)
+        residual = float(0.0)
+        if v < voxel_count:
+            a = actuation[b]
+            f = wp.vec3()
+            m = wp.vec3()
+            for slot in range(6):
+                other = voxel_nbr[v, slot]
+                if other >= 0:
+                    lo = v
+                    hi = other
+                    if slot % 2 == 0:  # the neighbour lies on the low side
+                        lo = other
+                        hi = v
+                    pull, m_lo, m_hi, strain = beam(
+                        rot[b, lo], rot[b, hi], disp[b, lo], disp[b, hi], modulus[b, lo], modulus[b, hi],
+                        growth[b, lo], growth[b, hi], slot / 2, voxel_size, a)
+                    if not (wp.abs(strain) < divergence_strain):
+                        overstrained[b] = 1
+                    if slot % 2 == 0:
+                        f = f - pull
+                        m = m + m_hi
+                    else:
+                        f = f + pull
+                        m = m + m_lo
+            force[b, v] = f
+            moment[b, v] = m
+            u = vel[b, v]
+            w = omega[b, v]
+            mv = mass[b, v]
+            jv = inertia[b, v]
+            power = wp.dot(f, u) + wp.dot(m, w)
+            kinetic = mv * wp.dot(u, u) + jv * wp.dot(w, w)
+            drive = wp.dot(f, f) / mv + wp.dot(m, m) / jv
+            residual = wp.max(wp.length(f) / (mv * voxel_size), wp.length(m) / jv)
+        if wp.static(not blocks):
+            if v < voxel_count:
+                sums[b, v] = wp.vec4(power, kinetic, drive, residual)
+        else:
+            block = wp.block_dim()
+            total = wp.tile_sum(wp.tile(wp.vec3(power, kinetic, drive), preserve_type=True))
+            largest = wp.tile_max(wp.tile(residual))
+            if v % block == 0:
+                t = total[0]
+                sums[b, v / block] = wp.vec4(t[0], t[1], t[2], largest[0])
+
+    return wp.kernel(voxel_loads, enable_backward=False, module="unique")
+
+
+# blocks: the CUDA version (block-wide tile reductions); voxels: the CPU version.
+voxel_loads_blocks = _voxel_loads_kernel(True)
+voxel_loads_voxels = _voxel_loads_kernel(False)
 
 
 @wp.kernel
 def fire_control(
-    power: wp.array2d(dtype=float),
-    kinetic: wp.array2d(dtype=float),
-    drive: wp.array2d(dtype=float),
-    residual_parts: wp.array2d(dtype=float),
+    sums: wp.array2d(dtype=wp.vec4),
     overstrained: wp.array(dtype=wp.int32),
-    chunks: int,
     ramp_steps: int,
     max_steps: int,
     tolerance: float,
@@ -243,11 +270,12 @@ def fire_control(
     ke = float(0.0)
     dr = float(0.0)
     res = float(0.0)
-    for r in range(chunks):
-        p += power[b, r]
-        ke += kinetic[b, r]
-        dr += drive[b, r]
-        res = wp.max(res, residual_parts[b, r])
+    for r in range(sums.shape[1]):
+        part = sums[b, r]
+        p += part[0]
+        ke += part[1]
+        dr += part[2]
+        res = wp.max(res, part[3])
     if overstrained[b] != 0 or not (wp.isfinite(p) and wp.isfinite(ke) and wp.isfinite(dr) and wp.isfinite(res)):
         diverged[b] = 1
         done[b] = 1
@@ -296,6 +324,7 @@ def integrate(
     mix: wp.array(dtype=float),
     quench: wp.array(dtype=wp.int32),
     damping: float,
+    backtrack: float,
     done: wp.array(dtype=wp.int32),
     disp: wp.array2d(dtype=wp.vec3d),
     rot: wp.array2d(dtype=wp.quat),
@@ -305,6 +334,8 @@ def integrate(
     """Semi-implicit Euler step with FIRE's velocity mixing (or plain viscous damping when alpha = mix = 0).
 
     The mixing steers v towards M^-1 F in the mass metric, so it never creates linear or angular momentum.
+    On a FIRE restart the velocities are zeroed, after stepping back by ``backtrack`` * dt * v (FIRE 2.0
+    takes back half a step, since the uphill move happened somewhere within the last one).
     """
     b, v = wp.tid()
     if done[b] != 0:
@@ -318,7 +349,12 @@ def integrate(
     m = moment[b, v]
     u = vel[b, v]
     w = omega[b, v]
+    x = disp[b, v]
+    q = rot[b, v]
     if quench[b] != 0:
+        if backtrack > 0.0:
+            x = x - wp.vec3d((backtrack * h) * u)
+            q = wp.normalize(rotvec_to_quat(w * (-backtrack * h)) * q)
         u = wp.vec3()
         w = wp.vec3()
     else:
@@ -328,5 +364,5 @@ def integrate(
     w = (w + (h * ij) * m) * (1.0 - damping)
     vel[b, v] = u
     omega[b, v] = w
-    disp[b, v] = disp[b, v] + wp.vec3d(h * u)
-    rot[b, v] = wp.normalize(rotvec_to_quat(w * h) * rot[b, v])
+    disp[b, v] = x + wp.vec3d(h * u)
+    rot[b, v] = wp.normalize(rotvec_to_quat(w * h) * q)

@@ -6,10 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .devices import plan_shards, resolve_devices
+from .fibers import design_list
 from .heights import heights_from_positions
 from .model import SheetModel
-from .solver import Relaxer
-from .spec import RelaxConfig
+from .solver import Relaxer, relax
+from .spec import RelaxConfig, batch_specs
 
 
 @dataclass
@@ -47,19 +49,28 @@ class SimulationDiverged(RuntimeError):
 
 
 def simulate(designs, *, spec=None, config: RelaxConfig = RelaxConfig(), device: str = "cpu",
-             progress=None, check: bool = False) -> SimResult:
+             shards: int | None = None, progress=None, check: bool = False) -> SimResult:
     """Inflate every design in one batch and return the settled shapes.
 
     designs: a FiberPattern, a dict in the fiber JSON form, a named pattern, or a list of them.
     spec: one SheetSpec for all sheets, or a list with one per sheet (same grid).
+    device: "cpu", "cuda", "cuda:1", a comma-separated list such as "cuda:0,cuda:1", or "cuda:all".
+    shards: how many pieces the batch is cut into, dealt over the devices (default: one per GPU, or one
+        per CPU core). Every sheet settles exactly as it would alone, so the split never changes a result.
     progress: optional callable(steps_done, sheets_done). check: raise if any sheet fails to settle.
     """
-    model = SheetModel.build(designs, spec, device=device)
-    out = Relaxer(model, config).run(progress)
-    heights = heights_from_positions(model.grid, out.positions, model.voxel_size_m)
-    result = SimResult(heights=heights, positions=out.positions, materials=model.materials,
-                       converged=out.converged, diverged=out.diverged, steps=out.steps, residual=out.residual,
-                       patterns=model.patterns)
+    designs = design_list(designs)
+    specs = batch_specs(spec, len(designs))
+    plan = plan_shards(len(designs), resolve_devices(device), shards)
+    models = [SheetModel.build([designs[i] for i in idx], [specs[i] for i in idx], device=dev) for dev, idx in plan]
+    outs = relax([Relaxer(m, config) for m in models], progress)
+    join = lambda name: np.concatenate([getattr(o, name) for o in outs])  # noqa: E731
+    grid, size = models[0].grid, models[0].voxel_size_m
+    positions = join("positions")
+    result = SimResult(heights=heights_from_positions(grid, positions, size), positions=positions,
+                       materials=np.concatenate([m.materials for m in models]), converged=join("converged"),
+                       diverged=join("diverged"), steps=join("steps"), residual=join("residual"),
+                       patterns=[p for m in models for p in m.patterns])
     if check and not result.converged.all():
         bad = np.flatnonzero(~result.converged)
         kinds = ["diverged" if result.diverged[k] else f"not settled after {result.steps[k]} steps" for k in bad]

@@ -6,6 +6,9 @@ Each sheet stops on its own (settled, diverged, or at the step cap) while the ot
 
 from __future__ import annotations
 
+import functools
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,6 +17,9 @@ import warp as wp
 from . import kernels
 from .model import SheetModel
 from .spec import RelaxConfig
+
+# Threads per block of the force kernel on CUDA: a block's partial sums are one entry of Relaxer.sums.
+BLOCK = 128
 
 
 @dataclass
@@ -55,16 +61,17 @@ class Relaxer:
         self.model = model
         self.config = config
         dev = model.device
-        B, V, nb = model.batch, model.grid.voxel_count, model.grid.bond_count
-        self.chunks = min(V, 128 if wp.get_device(dev).is_cuda else 4)
+        B, V = model.batch, model.grid.voxel_count
+        cuda = wp.get_device(dev).is_cuda
+        # On the CPU every voxel is its own block (Warp's CPU tiles are one thread wide).
+        self.block = BLOCK if cuda else 1
+        self.threads = -(-V // self.block) * self.block
         self.state = SheetState.rest(B, V, dev)
         vec = lambda shape: wp.zeros(shape, dtype=wp.vec3, device=dev)  # noqa: E731
         flt = lambda shape, value=0.0: wp.full(shape, value, dtype=float, device=dev)  # noqa: E731
         itg = lambda shape: wp.zeros(shape, dtype=wp.int32, device=dev)  # noqa: E731
-        self.f_neg, self.m_neg, self.m_pos = vec((B, nb)), vec((B, nb)), vec((B, nb))
         self.force, self.moment = vec((B, V)), vec((B, V))
-        R = self.chunks
-        self.power, self.kinetic, self.drive, self.res_parts = flt((B, R)), flt((B, R)), flt((B, R)), flt((B, R))
+        self.sums = wp.zeros((B, self.threads // self.block), dtype=wp.vec4, device=dev)
         fire = config.method == "fire"
         self.dt = flt(B, config.dt_start if fire else config.dt_max)
         self.alpha = flt(B, config.fire_alpha_start if fire else 0.0)
@@ -76,35 +83,46 @@ class Relaxer:
         self.residual = flt(B, np.inf)
         self.overstrained = itg(B)
         self.done, self.converged, self.diverged = itg(B), itg(B), itg(B)
+        self._launches = self._record_step()
         self._graph = None
 
-    def _step(self):
+    def _record_step(self) -> list:
+        """The step's three launches, recorded once: replaying them skips Warp's per-call argument packing."""
         m, s, c = self.model, self.state, self.config
-        B, V, nb, R = m.batch, m.grid.voxel_count, m.grid.bond_count, self.chunks
-        dev = m.device
-        wp.launch(kernels.bond_forces, dim=(B, nb), device=dev, inputs=[
-            s.disp, s.rot, m.bond_neg, m.bond_pos, m.bond_axis, m.bond_modulus, m.growth, self.actuation,
-            m.voxel_size_m, c.divergence_strain, self.done], outputs=[self.f_neg, self.m_neg, self.m_pos,
-                                                                      self.overstrained])
-        wp.launch(kernels.gather_forces, dim=(B, V), device=dev, inputs=[
-            m.voxel_bond, m.voxel_side, self.f_neg, self.m_neg, self.m_pos, self.done],
-            outputs=[self.force, self.moment])
-        wp.launch(kernels.partial_sums, dim=(B, R), device=dev, inputs=[
-            self.force, self.moment, s.vel, s.omega, m.mass, m.inertia, m.voxel_size_m, V, R, self.done],
-            outputs=[self.power, self.kinetic, self.drive, self.res_parts])
-        wp.launch(kernels.fire_control, dim=B, device=dev, inputs=[
-            self.power, self.kinetic, self.drive, self.res_parts, self.overstrained, R, c.ramp_steps, c.max_steps,
-            c.tolerance, c.dt_max, c.dt_min, c.fire_alpha_start, c.fire_alpha_decay, c.fire_dt_grow,
-            c.fire_dt_shrink, c.fire_delay_steps, int(c.method == "fire")], outputs=[
+        B, V, dev = m.batch, m.grid.voxel_count, m.device
+        kernel = kernels.voxel_loads_blocks if self.block > 1 else kernels.voxel_loads_voxels
+        loads = wp.launch(kernel, dim=(B, self.threads), block_dim=self.block, device=dev, inputs=[
+            s.disp, s.rot, s.vel, s.omega, m.voxel_nbr, m.modulus, m.growth, m.mass, m.inertia, self.actuation,
+            m.voxel_size_m, V, c.divergence_strain, self.done], outputs=[
+            self.force, self.moment, self.sums, self.overstrained], record_cmd=True)
+        control = wp.launch(kernels.fire_control, dim=B, device=dev, inputs=[
+            self.sums, self.overstrained, c.ramp_steps, c.max_steps, c.tolerance, c.dt_max, c.dt_min,
+            c.fire_alpha_start, c.fire_alpha_decay, c.fire_dt_grow, c.fire_dt_shrink, c.fire_delay_steps,
+            int(c.method == "fire")], outputs=[
             self.dt, self.alpha, self.positive_steps, self.mix, self.quench, self.steps, self.actuation,
-            self.residual, self.done, self.converged, self.diverged])
+            self.residual, self.done, self.converged, self.diverged], record_cmd=True)
         damping = c.damping if c.method == "damped" else 0.0
-        wp.launch(kernels.integrate, dim=(B, V), device=dev, inputs=[
+        backtrack = c.fire_backtrack if c.method == "fire" else 0.0
+        move = wp.launch(kernels.integrate, dim=(B, V), device=dev, inputs=[
             self.force, self.moment, m.mass, m.inertia, self.dt, self.alpha, self.mix, self.quench, damping,
-            self.done], outputs=[s.disp, s.rot, s.vel, s.omega])
+            backtrack, self.done], outputs=[s.disp, s.rot, s.vel, s.omega], record_cmd=True)
+        return [loads, control, move]
+
+    def _step(self):
+        for launch in self._launches:
+            launch.launch()
+
+    @property
+    def cuda(self) -> bool:
+        return wp.get_device(self.model.device).is_cuda
+
+    @property
+    def checks(self) -> int:
+        return -(-(self.config.max_steps + 1) // self.config.check_every)
 
     def _chunk(self):
-        if not wp.get_device(self.model.device).is_cuda:
+        """Queue ``check_every`` steps (on CUDA one graph launch; it returns before they have run)."""
+        if not self.cuda:
             for _ in range(self.config.check_every):
                 self._step()
             return
@@ -115,18 +133,22 @@ class Relaxer:
             self._graph = capture.graph
         wp.capture_launch(self._graph)
 
+    def _sheets_done(self) -> int:
+        return int(self.done.numpy().sum())
+
     def run(self, progress=None) -> RelaxOutcome:
         """Step until every sheet is done. ``progress(steps_done, sheets_done)`` is called after each check."""
-        c = self.config
-        checks = -(-(c.max_steps + 1) // c.check_every)
         with wp.ScopedDevice(self.model.device):
-            for k in range(checks):
+            for k in range(self.checks):
                 self._chunk()
-                done = self.done.numpy()
+                done = self._sheets_done()
                 if progress is not None:
-                    progress((k + 1) * c.check_every, int(done.sum()))
-                if done.all():
+                    progress((k + 1) * self.config.check_every, done)
+                if done == self.model.batch:
                     break
+        return self.outcome()
+
+    def outcome(self) -> RelaxOutcome:
         rest = self.model.grid.rest_positions(self.model.voxel_size_m)
         positions = rest[None] + self.state.disp.numpy().astype(np.float64)
         diverged = self.diverged.numpy().astype(bool)
@@ -138,3 +160,41 @@ class Relaxer:
             steps=self.steps.numpy().astype(np.int64),
             residual=self.residual.numpy().astype(np.float64),
         )
+
+
+def relax(relaxers: list[Relaxer], progress=None) -> list[RelaxOutcome]:
+    """Run several relaxers (the shards of one batch) at once; ``progress(steps, sheets_done)`` as in run().
+
+    CUDA shards are driven from this thread: each check queues every unfinished shard's graph before
+    waiting on any, so shards on different devices run side by side. CPU shards get a thread each (Warp's
+    CPU kernels run on the calling thread and release the GIL while they run).
+    """
+    lock = threading.Lock()
+    done_by_shard = [0] * len(relaxers)
+
+    def report(shard: int, steps: int, done: int):
+        if progress is None:
+            return
+        with lock:
+            done_by_shard[shard] = done
+            progress(steps, sum(done_by_shard))
+
+    cpu = [k for k, r in enumerate(relaxers) if not r.cuda]
+    cuda = [k for k, r in enumerate(relaxers) if r.cuda]
+    with ThreadPoolExecutor(max_workers=max(len(cpu), 1)) as pool:
+        futures = {k: pool.submit(relaxers[k].run, functools.partial(report, k)) for k in cpu}
+        active = list(cuda)
+        for check in range(max((relaxers[k].checks for k in cuda), default=0)):
+            for k in active:
+                with wp.ScopedDevice(relaxers[k].model.device):
+                    relaxers[k]._chunk()
+            for k in list(active):
+                done = relaxers[k]._sheets_done()
+                report(k, (check + 1) * relaxers[k].config.check_every, done)
+                if done == relaxers[k].model.batch or check + 1 >= relaxers[k].checks:
+                    active.remove(k)
+            if not active:
+                break
+        outcomes = {k: relaxers[k].outcome() for k in cuda}
+        outcomes.update({k: f.result() for k, f in futures.items()})
+    return [outcomes[k] for k in range(len(relaxers))]

@@ -49,6 +49,19 @@ class SheetSpec:
         return asdict(self)
 
 
+def batch_specs(spec, count: int) -> list[SheetSpec]:
+    """One SheetSpec per sheet from None (the default), one spec, or a list; all on the same grid."""
+    if spec is None:
+        spec = SheetSpec()
+    specs = [spec] * count if isinstance(spec, SheetSpec) else list(spec)
+    if len(specs) != count:
+        raise ValueError(f"got {len(specs)} sheet specs for {count} designs")
+    for k, s in enumerate(specs):
+        if not s.same_grid(specs[0]):
+            raise ValueError(f"sheet {k}: every sheet of a batch needs the same diameter_voxels and voxel_size_m")
+    return specs
+
+
 @dataclass(frozen=True, kw_only=True)
 class RelaxConfig:
     """How the static equilibrium is found.
@@ -78,6 +91,8 @@ class RelaxConfig:
     fire_dt_grow: float = 1.1
     fire_dt_shrink: float = 0.5
     fire_delay_steps: int = 5
+    # On a FIRE restart, step back this fraction of the last step before zeroing the velocities (FIRE 2.0: 0.5).
+    fire_backtrack: float = 0.0
     # Fraction of the velocity removed each step by the "damped" method.
     damping: float = 0.02
     # A bond strained beyond this (as a fraction of its rest length) marks its sheet as diverged.
@@ -95,6 +110,8 @@ class RelaxConfig:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if self.ramp_steps >= self.max_steps:
             raise ValueError(f"ramp_steps ({self.ramp_steps}) must be below max_steps ({self.max_steps})")
+        if not 0.0 <= self.fire_backtrack <= 1.0:
+            raise ValueError(f"fire_backtrack must be in [0, 1], got {self.fire_backtrack!r}")
         for name in ("tolerance", "dt_start", "dt_max", "dt_min", "divergence_strain"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

@@ -1,0 +1,57 @@
+"""Which devices a batch runs on, and how it is split into shards."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import warp as wp
+
+
+def resolve_devices(device) -> list[str]:
+    """Device names from "cpu", "cuda", "cuda:1", "cuda:0,cuda:1", "cuda:all" (every visible GPU) or a list."""
+    if isinstance(device, str):
+        if device == "cuda:all":
+            names = [d.alias for d in wp.get_cuda_devices()]
+            if not names:
+                raise ValueError("device 'cuda:all': no CUDA device is visible here")
+        else:
+            names = [part.strip() for part in device.split(",") if part.strip()]
+    else:
+        names = [str(d) for d in device]
+    if not names:
+        raise ValueError(f"no device named in {device!r}")
+    for name in names:
+        if name.startswith("cuda") and not wp.is_cuda_available():
+            raise ValueError(f"device {name!r}: no CUDA device is available here; use 'cpu'")
+        try:
+            wp.get_device(name)
+        except Exception as err:  # Warp raises a bare RuntimeError for unknown names
+            raise ValueError(f"unknown device {name!r} ({err})") from None
+    return names
+
+
+def usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def plan_shards(batch: int, devices: list[str], shards: int | None = None) -> list[tuple[str, np.ndarray]]:
+    """Contiguous, balanced slices of range(batch), dealt round-robin over the devices.
+
+    By default a GPU takes one shard, and the CPU one per core: Warp's CPU kernels run on one thread, and
+    a thread per shard keeps every core busy.
+    """
+    if shards is None:
+        shards = sum(usable_cores() if not wp.get_device(d).is_cuda else 1 for d in devices)
+    if not isinstance(shards, (int, np.integer)) or shards < 1:
+        raise ValueError(f"shards must be a positive integer, got {shards!r}")
+    count = max(1, min(int(shards), batch))
+    parts = np.array_split(np.arange(batch), count)
+    cpu = [d for d in devices if not wp.get_device(d).is_cuda]
+    gpu = [d for d in devices if wp.get_device(d).is_cuda]
+    if cpu and gpu:  # the CPU is so much slower that mixing would only wait for it
+        raise ValueError(f"devices {devices}: use either the CPU or GPUs, not both in one batch")
+    return [(devices[k % len(devices)], idx) for k, idx in enumerate(parts)]
