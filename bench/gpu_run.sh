@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# One GPU benchmark stage on the lent machine, results under $OUT/<stage>/ (tarred, so they all come back).
+#   bench/gpu_run.sh STAGE [TREE]
+# TREE is the source tree to time (default: this checkout; .before holds the previous version's sim/).
+set -u
+stage=$1
+tree=${2:-$PWD}
+name=$(basename "$tree")
+out=${OUT:-/tmp/out}/$stage-$name
+mkdir -p "$out"
+export PYTHONPATH=/tmp/site:$tree
+cd "$tree"
+nvidia-smi --query-gpu=name,memory.total,clocks.max.sm,clocks.max.mem --format=csv > "$out/gpu.csv"
+case $stage in
+  profile) python3 bench/profile_step.py --device cuda --batches "${BATCHES:-1,64,512}" --out "$out/profile.json" ;;
+  bench) python3 bench/bench_sim.py --device cuda --batches "${BATCHES:-1,8,64,256,1024}" \
+           --repeats "${REPEATS:-3}" --out "$out/bench.json" ;;
+  sweep) python3 bench/sweep_relax.py --device cuda --batch "${BATCH:-512}" --out "$out/sweep.json" ;;
+  ga) t0=$EPOCHREALTIME
+      python3 -m sim.cli evolve --device cuda --target "${TARGET:-saddle}" --trials 3 --out "$out/run" \
+        > "$out/ga.log" 2> "$out/ga.err"
+      python3 -c "print('wall_s', $EPOCHREALTIME - $t0)" | tee "$out/wall.txt"; tail -3 "$out/ga.log" ;;
+esac
+tar -C "${OUT:-/tmp/out}" -czf "${OUT:-/tmp/out}/$stage-$name.tgz" "$stage-$name" && rm -rf "$out"

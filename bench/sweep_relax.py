@@ -1,0 +1,85 @@
+"""Steps to settle under variants of the relaxation settings, and how far each moves the settled shape.
+
+    python bench/sweep_relax.py --device cuda --batch 512 --out bench/results/sweep.json
+    python bench/sweep_relax.py --variants '{"dt_max": 1.5}' '{"ramp_steps": 200}'
+
+Every variant's top-layer heights are compared, sheet by sheet (sum |dh| / sum |h|), with the equilibrium:
+the same designs relaxed to a far tighter tolerance (``--reference-tolerance``). The default
+``RelaxConfig()`` runs first; a faster variant is worth keeping only if it lands no farther from the
+equilibrium than the default does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.bench_sim import device_name, random_designs  # noqa: E402
+from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
+
+DEFAULT_VARIANTS = [
+    {"dt_max": 1.4}, {"dt_max": 1.8}, {"ramp_steps": 200}, {"ramp_steps": 100},
+    {"fire_alpha_start": 0.25}, {"fire_delay_steps": 20}, {"fire_dt_grow": 1.05},
+    {"fire_dt_shrink": 0.7}, {"dt_start": 1.0, "ramp_steps": 200},
+    {"dt_max": 1.4, "ramp_steps": 200, "fire_alpha_start": 0.25},
+]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--diameter", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--variants", nargs="*", type=json.loads)
+    ap.add_argument("--reference-tolerance", type=float, default=1e-9)
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args()
+    spec = SheetSpec(diameter_voxels=args.diameter)
+    designs = random_designs(args.batch, args.diameter, args.seed)
+    variants = [{}] + (args.variants if args.variants is not None else DEFAULT_VARIANTS)
+    simulate(designs[:1], spec=spec, device=args.device)  # compile
+    tight = RelaxConfig(tolerance=args.reference_tolerance, max_steps=200_000)
+    reference = simulate(designs, spec=spec, config=tight, device=args.device)
+    base = np.nan_to_num(reference.top)
+    print(f"reference: tolerance {tight.tolerance:g}, steps median {np.median(reference.steps):.0f} max "
+          f"{reference.steps.max()}, settled {reference.converged.mean():.2f}", flush=True)
+    rows = []
+    for overrides in variants:
+        try:
+            config = RelaxConfig(**overrides)
+        except (TypeError, ValueError) as err:  # a setting this version lacks
+            print(f"skip {overrides}: {err}", flush=True)
+            continue
+        t0 = time.perf_counter()
+        result = simulate(designs, spec=spec, config=config, device=args.device)
+        wall = time.perf_counter() - t0
+        top = np.nan_to_num(result.top)
+        deviation = np.abs(top - base).sum(axis=(1, 2)) / np.maximum(np.abs(base).sum(axis=(1, 2)), 1e-30)
+        steps = result.steps
+        row = {"device": device_name(args.device), "batch": args.batch, "overrides": overrides, "wall_s": wall,
+               "steps_median": float(np.median(steps)), "steps_p90": float(np.percentile(steps, 90)),
+               "steps_max": int(steps.max()), "steps_mean": float(steps.mean()),
+               "converged": float(result.converged.mean()), "diverged": int(result.diverged.sum()),
+               "reference_tolerance": tight.tolerance,
+               "deviation_median": float(np.median(deviation)), "deviation_max": float(deviation.max())}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(rows, indent=1))
+    print(f"\n{'variant':<58} {'steps med/p90/max':>20} {'conv':>5} {'err max':>8} {'wall':>6}")
+    for r in rows:
+        print(f"{json.dumps(r['overrides']):<58} {r['steps_median']:>7.0f}/{r['steps_p90']:>5.0f}/{r['steps_max']:<6} "
+              f"{r['converged']:>5.2f} {r['deviation_max']:>8.2e} {r['wall_s']:>6.1f}")
+
+
+if __name__ == "__main__":
+    main()
