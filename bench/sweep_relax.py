@@ -25,10 +25,7 @@ from bench.bench_sim import device_name, random_designs  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
 
 DEFAULT_VARIANTS = [
-    {"dt_max": 1.4}, {"dt_max": 1.8}, {"ramp_steps": 200}, {"ramp_steps": 100},
-    {"fire_alpha_start": 0.25}, {"fire_delay_steps": 20}, {"fire_dt_grow": 1.05},
-    {"fire_dt_shrink": 0.7}, {"dt_start": 1.0, "ramp_steps": 200},
-    {"dt_max": 1.4, "ramp_steps": 200, "fire_alpha_start": 0.25},
+    {"dt_max": 1.0}, {"dt_max": 1.2}, {"fire_alpha_start": 0.25}, {"ramp_steps": 250}, {"fire_backtrack": 0.5},
 ]
 
 
@@ -39,14 +36,15 @@ def main():
     ap.add_argument("--diameter", type=int, default=50)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--variants", nargs="*", type=json.loads)
-    ap.add_argument("--reference-tolerance", type=float, default=1e-9)
+    ap.add_argument("--reference-tolerance", type=float, default=1e-7)
+    ap.add_argument("--reference-steps", type=int, default=30_000)
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     spec = SheetSpec(diameter_voxels=args.diameter)
     designs = random_designs(args.batch, args.diameter, args.seed)
     variants = [{}] + (args.variants if args.variants is not None else DEFAULT_VARIANTS)
     simulate(designs[:1], spec=spec, device=args.device)  # compile
-    tight = RelaxConfig(tolerance=args.reference_tolerance, max_steps=200_000)
+    tight = RelaxConfig(tolerance=args.reference_tolerance, max_steps=args.reference_steps)
     reference = simulate(designs, spec=spec, config=tight, device=args.device)
     base = np.nan_to_num(reference.top)
     print(f"reference: tolerance {tight.tolerance:g}, steps median {np.median(reference.steps):.0f} max "
@@ -62,23 +60,30 @@ def main():
         result = simulate(designs, spec=spec, config=config, device=args.device)
         wall = time.perf_counter() - t0
         top = np.nan_to_num(result.top)
-        deviation = np.abs(top - base).sum(axis=(1, 2)) / np.maximum(np.abs(base).sum(axis=(1, 2)), 1e-30)
+        off = np.abs(top - base).sum(axis=(1, 2))
+        deviation = off / np.maximum(np.abs(base).sum(axis=(1, 2)), 1e-30)
+        # The same distance on the scale an optimizer sees: relative to the hand saddle's shape (sheet 0).
+        on_saddle = off / np.abs(base[0]).sum()
         steps = result.steps
         row = {"device": device_name(args.device), "batch": args.batch, "overrides": overrides, "wall_s": wall,
                "steps_median": float(np.median(steps)), "steps_p90": float(np.percentile(steps, 90)),
                "steps_max": int(steps.max()), "steps_mean": float(steps.mean()),
                "converged": float(result.converged.mean()), "diverged": int(result.diverged.sum()),
                "reference_tolerance": tight.tolerance,
-               "deviation_median": float(np.median(deviation)), "deviation_max": float(deviation.max())}
+               "deviation_median": float(np.median(deviation)), "deviation_max": float(deviation.max()),
+               "saddle_scale_median": float(np.median(on_saddle)), "saddle_scale_max": float(on_saddle.max()),
+               "deviation": deviation.tolist(), "steps": steps.tolist()}
         rows.append(row)
         print(json.dumps(row), flush=True)
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(rows, indent=1))
-    print(f"\n{'variant':<58} {'steps med/p90/max':>20} {'conv':>5} {'err max':>8} {'wall':>6}")
+    print(f"\n{'variant':<58} {'steps med/p90/max':>20} {'conv':>5} {'off med/max':>16} {'saddle-scale':>16} "
+          f"{'wall':>6}")
     for r in rows:
         print(f"{json.dumps(r['overrides']):<58} {r['steps_median']:>7.0f}/{r['steps_p90']:>5.0f}/{r['steps_max']:<6} "
-              f"{r['converged']:>5.2f} {r['deviation_max']:>8.2e} {r['wall_s']:>6.1f}")
+              f"{r['converged']:>5.2f} {r['deviation_median']:>7.2%}/{r['deviation_max']:<7.2%} "
+              f"{r['saddle_scale_median']:>7.2%}/{r['saddle_scale_max']:<7.2%} {r['wall_s']:>6.1f}")
 
 
 if __name__ == "__main__":

@@ -114,11 +114,16 @@ def beam(
     makes a free body spin; the imbalance is split evenly between the two ends so that every bond conserves
     linear and angular momentum exactly.
     """
-    turn = quat_to_rotvec(wp.quat_inverse(q_lo) * q_hi)
-    mid = q_lo * rotvec_to_quat(0.5 * turn)
+    rel = wp.quat_inverse(q_lo) * q_hi
+    if rel[3] < 0.0:  # the same turn, the short way round
+        rel = wp.quat(-rel[0], -rel[1], -rel[2], -rel[3])
+    turn = quat_to_rotvec(rel)
+    # Half of the turn without trigonometry: for a unit quaternion with w >= 0, normalize(q + 1) is its root.
+    mid = q_lo * wp.normalize(wp.quat(rel[0], rel[1], rel[2], rel[3] + 1.0))
+    frame = wp.quat_to_matrix(mid)  # one matrix serves the four rotations below
     # Displacements are kept in float64 so that neighbour differences stay exact to well below a micrometre.
     offset = axis_vector(axis) * size + wp.vec3(x_hi - x_lo)
-    d = to_bond_frame(wp.quat_rotate_inv(mid, offset), axis)
+    d = to_bond_frame(wp.transpose(frame) * offset, axis)
     t = to_bond_frame(turn, axis)
 
     rest = size * (1.0 + 0.5 * (g_lo + g_hi) * actuation)
@@ -135,9 +140,9 @@ def beam(
     moment_lo = moment_lo - 0.5 * imbalance
     moment_hi = moment_hi - 0.5 * imbalance
     return (
-        wp.quat_rotate(mid, from_bond_frame(force, axis)),
-        wp.quat_rotate(mid, from_bond_frame(moment_lo, axis)),
-        wp.quat_rotate(mid, from_bond_frame(moment_hi, axis)),
+        frame * from_bond_frame(force, axis),
+        frame * from_bond_frame(moment_lo, axis),
+        frame * from_bond_frame(moment_hi, axis),
         strain,
     )
 
@@ -235,82 +240,102 @@ voxel_loads_blocks = _voxel_loads_kernel(True)
 voxel_loads_voxels = _voxel_loads_kernel(False)
 
 
-@wp.kernel
-def fire_control(
-    sums: wp.array2d(dtype=wp.vec4),
-    overstrained: wp.array(dtype=wp.int32),
-    ramp_steps: int,
-    max_steps: int,
-    tolerance: float,
-    dt_max: float,
-    dt_min: float,
-    alpha_start: float,
-    alpha_decay: float,
-    dt_grow: float,
-    dt_shrink: float,
-    delay_steps: int,
-    use_fire: int,
-    dt: wp.array(dtype=float),
-    alpha: wp.array(dtype=float),
-    positive_steps: wp.array(dtype=wp.int32),
-    mix: wp.array(dtype=float),
-    quench: wp.array(dtype=wp.int32),
-    steps: wp.array(dtype=wp.int32),
-    actuation: wp.array(dtype=float),
-    residual: wp.array(dtype=float),
-    done: wp.array(dtype=wp.int32),
-    converged: wp.array(dtype=wp.int32),
-    diverged: wp.array(dtype=wp.int32),
-):
-    """One sheet's relaxation bookkeeping: settle and divergence tests, then the FIRE dt/alpha update."""
-    b = wp.tid()
-    if done[b] != 0:
-        return
-    p = float(0.0)
-    ke = float(0.0)
-    dr = float(0.0)
-    res = float(0.0)
-    for r in range(sums.shape[1]):
-        part = sums[b, r]
-        p += part[0]
-        ke += part[1]
-        dr += part[2]
-        res = wp.max(res, part[3])
-    if overstrained[b] != 0 or not (wp.isfinite(p) and wp.isfinite(ke) and wp.isfinite(dr) and wp.isfinite(res)):
-        diverged[b] = 1
-        done[b] = 1
-        return
-    residual[b] = res
-    step = steps[b]
-    if step >= ramp_steps and res < tolerance:
-        converged[b] = 1
-        done[b] = 1
-        return
-    if step >= max_steps:
-        done[b] = 1
-        return
+def _fire_control_kernel(blocks: bool):
+    """The per-sheet control kernel; as for the force kernel, the CPU version has no tiles."""
 
-    if use_fire != 0:
-        if p > 0.0:
-            positive_steps[b] = positive_steps[b] + 1
-            if positive_steps[b] > delay_steps:
-                dt[b] = wp.min(dt[b] * dt_grow, dt_max)
-                alpha[b] = alpha[b] * alpha_decay
-            quench[b] = 0
-        else:
-            positive_steps[b] = 0
-            dt[b] = wp.max(dt[b] * dt_shrink, dt_min)
-            alpha[b] = alpha_start
-            quench[b] = 1
-        if dr > 0.0:
-            mix[b] = alpha[b] * wp.sqrt(ke / dr)
-        else:
-            mix[b] = 0.0
+    def fire_control(
+        sums: wp.array2d(dtype=wp.vec4),
+        overstrained: wp.array(dtype=wp.int32),
+        ramp_steps: int,
+        max_steps: int,
+        tolerance: float,
+        dt_max: float,
+        dt_min: float,
+        alpha_start: float,
+        alpha_decay: float,
+        dt_grow: float,
+        dt_shrink: float,
+        delay_steps: int,
+        use_fire: int,
+        dt: wp.array(dtype=float),
+        alpha: wp.array(dtype=float),
+        positive_steps: wp.array(dtype=wp.int32),
+        mix: wp.array(dtype=float),
+        quench: wp.array(dtype=wp.int32),
+        steps: wp.array(dtype=wp.int32),
+        actuation: wp.array(dtype=float),
+        residual: wp.array(dtype=float),
+        done: wp.array(dtype=wp.int32),
+        converged: wp.array(dtype=wp.int32),
+        diverged: wp.array(dtype=wp.int32),
+    ):
+        """One sheet's relaxation bookkeeping: settle and divergence tests, then the FIRE dt/alpha update.
 
-    step += 1
-    steps[b] = step
-    ramp = wp.min(float(step) / float(ramp_steps), 1.0)
-    actuation[b] = 0.5 - 0.5 * wp.cos(3.14159265358979 * ramp)
+        Launched tiled, one block per sheet: each lane adds up a fixed strided share of the sheet's block sums,
+        the lanes are reduced in a fixed tree, and the first lane does the rest.
+        """
+        b, lane = wp.tid()
+        if done[b] != 0:
+            return
+        p = float(0.0)
+        ke = float(0.0)
+        dr = float(0.0)
+        res = float(0.0)
+        for r in range(lane, sums.shape[1], wp.block_dim()):
+            part = sums[b, r]
+            p += part[0]
+            ke += part[1]
+            dr += part[2]
+            res = wp.max(res, part[3])
+        if wp.static(blocks):
+            total = wp.tile_sum(wp.tile(wp.vec3(p, ke, dr), preserve_type=True))[0]
+            p = total[0]
+            ke = total[1]
+            dr = total[2]
+            res = wp.tile_max(wp.tile(res))[0]
+        if lane != 0:
+            return
+        if overstrained[b] != 0 or not (wp.isfinite(p) and wp.isfinite(ke) and wp.isfinite(dr) and wp.isfinite(res)):
+            diverged[b] = 1
+            done[b] = 1
+            return
+        residual[b] = res
+        step = steps[b]
+        if step >= ramp_steps and res < tolerance:
+            converged[b] = 1
+            done[b] = 1
+            return
+        if step >= max_steps:
+            done[b] = 1
+            return
+
+        if use_fire != 0:
+            if p > 0.0:
+                positive_steps[b] = positive_steps[b] + 1
+                if positive_steps[b] > delay_steps:
+                    dt[b] = wp.min(dt[b] * dt_grow, dt_max)
+                    alpha[b] = alpha[b] * alpha_decay
+                quench[b] = 0
+            else:
+                positive_steps[b] = 0
+                dt[b] = wp.max(dt[b] * dt_shrink, dt_min)
+                alpha[b] = alpha_start
+                quench[b] = 1
+            if dr > 0.0:
+                mix[b] = alpha[b] * wp.sqrt(ke / dr)
+            else:
+                mix[b] = 0.0
+
+        step += 1
+        steps[b] = step
+        ramp = wp.min(float(step) / float(ramp_steps), 1.0)
+        actuation[b] = 0.5 - 0.5 * wp.cos(3.14159265358979 * ramp)
+
+    return wp.kernel(fire_control, enable_backward=False, module="unique")
+
+
+fire_control_blocks = _fire_control_kernel(True)
+fire_control_voxels = _fire_control_kernel(False)
 
 
 @wp.kernel

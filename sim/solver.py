@@ -20,6 +20,10 @@ from .spec import RelaxConfig
 
 # Threads per block of the force kernel on CUDA: a block's partial sums are one entry of Relaxer.sums.
 BLOCK = 128
+# Threads per sheet of the control kernel on CUDA: they share out the reduction of the block sums.
+CONTROL_BLOCK = 32
+# Steps per captured CUDA graph (at most; a divisor of check_every).
+GRAPH_STEPS = 50
 
 
 @dataclass
@@ -95,7 +99,9 @@ class Relaxer:
             s.disp, s.rot, s.vel, s.omega, m.voxel_nbr, m.modulus, m.growth, m.mass, m.inertia, self.actuation,
             m.voxel_size_m, V, c.divergence_strain, self.done], outputs=[
             self.force, self.moment, self.sums, self.overstrained], record_cmd=True)
-        control = wp.launch(kernels.fire_control, dim=B, device=dev, inputs=[
+        control_kernel = kernels.fire_control_blocks if self.block > 1 else kernels.fire_control_voxels
+        lanes = CONTROL_BLOCK if self.block > 1 else 1
+        control = wp.launch(control_kernel, dim=(B, lanes), block_dim=lanes, device=dev, inputs=[
             self.sums, self.overstrained, c.ramp_steps, c.max_steps, c.tolerance, c.dt_max, c.dt_min,
             c.fire_alpha_start, c.fire_alpha_decay, c.fire_dt_grow, c.fire_dt_shrink, c.fire_delay_steps,
             int(c.method == "fire")], outputs=[
@@ -121,17 +127,21 @@ class Relaxer:
         return -(-(self.config.max_steps + 1) // self.config.check_every)
 
     def _chunk(self):
-        """Queue ``check_every`` steps (on CUDA one graph launch; it returns before they have run)."""
+        """Queue ``check_every`` steps (on CUDA as graph launches; it returns before they have run)."""
+        every = self.config.check_every
         if not self.cuda:
-            for _ in range(self.config.check_every):
+            for _ in range(every):
                 self._step()
             return
+        # A short graph replayed a few times costs less to capture (every batch captures its own).
+        length = max(k for k in range(1, min(every, GRAPH_STEPS) + 1) if every % k == 0)
         if self._graph is None:
             with wp.ScopedCapture(device=self.model.device) as capture:
-                for _ in range(self.config.check_every):
+                for _ in range(length):
                     self._step()
             self._graph = capture.graph
-        wp.capture_launch(self._graph)
+        for _ in range(every // length):
+            wp.capture_launch(self._graph)
 
     def _sheets_done(self) -> int:
         return int(self.done.numpy().sum())

@@ -68,7 +68,7 @@ class RelaxConfig:
 
     The default relaxation is FIRE (Bitzek et al. 2006) on stiffness-scaled masses: every voxel gets the
     mass and inertia that give it the same critical time step, which is a diagonal preconditioner and
-    leaves the equilibrium unchanged. Time is therefore in scaled units (dt = 1 is half the stability limit).
+    leaves the equilibrium unchanged. Time is therefore in scaled units (the Gershgorin bound puts the stability limit at dt = 2).
 
     A sheet is settled when, after the inflation ramp, its residual falls under ``tolerance``. The
     residual is the largest step a voxel would take to balance its force or moment alone (|F|/k for
@@ -84,7 +84,9 @@ class RelaxConfig:
     # The host looks at the per-sheet flags every this many steps (one device sync).
     check_every: int = 250
     dt_start: float = 0.25
-    dt_max: float = 1.0
+    # 0.7 of the stability limit: on random designs 1.4 settled in 8-19 % fewer steps than 1.0, and closer to
+    # the tight-tolerance equilibrium; 1.8 set off slow oscillations (bench/NOTES.md).
+    dt_max: float = 1.4
     dt_min: float = 0.02
     fire_alpha_start: float = 0.1
     fire_alpha_decay: float = 0.99
