@@ -50,6 +50,7 @@ def main():
     ap.add_argument("--method", default="fire", choices=["fire", "damped"])
     ap.add_argument("--max-steps", type=int, default=30_000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--shards", type=int, help="split each batch into this many shards (default: simulate's)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
 
@@ -58,16 +59,17 @@ def main():
     rows = []
     for batch in [int(b) for b in args.batches.split(",")]:
         designs = random_designs(batch, args.diameter, args.seed)
-        simulate(designs, spec=spec, config=config, device=args.device)  # warm-up: compile, capture
+        kwargs = {} if args.shards is None else {"shards": args.shards}
+        simulate(designs, spec=spec, config=config, device=args.device, **kwargs)  # warm-up: compile, capture
         times, result = [], None
         for _ in range(args.repeats):
             wp.synchronize_device(args.device)
             t0 = time.perf_counter()
-            result = simulate(designs, spec=spec, config=config, device=args.device)
+            result = simulate(designs, spec=spec, config=config, device=args.device, **kwargs)
             times.append(time.perf_counter() - t0)
         wall = statistics.median(times)
         row = {
-            "device": device_name(args.device), "batch": batch, "diameter_voxels": args.diameter,
+            "device": device_name(args.device), "batch": batch, "shards": args.shards, "diameter_voxels": args.diameter,
             "method": args.method, "wall_s_median": wall, "wall_s_all": times,
             "evals_per_s": batch / wall,
             "steps_median": float(np.median(result.steps)), "steps_max": int(result.steps.max()),

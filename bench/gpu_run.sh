@@ -15,6 +15,7 @@ case $stage in
   profile) python3 bench/profile_step.py --device cuda --batches "${BATCHES:-1,64,512}" --out "$out/profile.json" ;;
   bench) python3 bench/bench_sim.py --device cuda --batches "${BATCHES:-1,8,64,256,1024}" \
            --repeats "${REPEATS:-3}" --out "$out/bench.json" ;;
+  shards) python3 bench/check_shards.py --device cuda --batch "${BATCH:-64}" --shards 1,2,4 --out "$out/shards.json" ;;
   sweep) python3 bench/sweep_relax.py --device cuda --batch "${BATCH:-512}" --out "$out/sweep.json" ;;
   ga) t0=$EPOCHREALTIME
       python3 -m sim.cli evolve --device cuda --target "${TARGET:-saddle}" --trials 3 --out "$out/run" \

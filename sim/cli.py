@@ -10,11 +10,17 @@ import numpy as np
 
 
 def _device(name: str) -> str:
-    import warp as wp
+    from .devices import resolve_devices
 
-    if name.startswith("cuda") and not wp.is_cuda_available():
-        raise SystemExit(f"error: --device {name}: no CUDA device is available here; use --device cpu")
+    try:
+        resolve_devices(name)
+    except ValueError as err:
+        raise SystemExit(f"error: --device {name}: {err}") from None
     return name
+
+
+DEVICE_HELP = ("cpu (a thread per core), cuda, cuda:N, a list such as cuda:0,cuda:1, or cuda:all; "
+               "a batch is split over the devices (default cpu)")
 
 
 def cmd_simulate(args) -> int:
@@ -196,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("simulate", help="inflate one design or a batch of them and report the settled shapes")
     p.add_argument("design", type=Path, help="DESIGN.json: one pattern {top, bottom} or a list of them")
-    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--device", default="cpu", help=DEVICE_HELP)
     p.add_argument("--out", type=Path, help="write heights and flags to this .npz")
     p.add_argument("--png", type=Path, help="write a picture of each sheet's heights with its fibers")
     p.add_argument("--diameter", type=int, default=50, help="voxels across the disc (default 50)")
@@ -214,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--trials", type=int, help="independent trials run side by side (default 3)")
     e.add_argument("--seed", type=int, default=0, help="seed of every trial's random stream (default 0)")
     e.add_argument("--diameter", type=int, help="voxels across the disc (default 50)")
-    e.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    e.add_argument("--device", default="cpu", help=DEVICE_HELP)
     e.add_argument("--max-steps", type=int, default=30_000, help="simulator step cap per sheet")
     e.add_argument("--out", type=Path, required=True, help="run folder")
     e.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")

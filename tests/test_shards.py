@@ -70,3 +70,14 @@ def test_cuda_without_a_gpu_is_a_clear_error():
 def test_bad_shard_count():
     with pytest.raises(ValueError, match="shards must be a positive integer"):
         simulate(DESIGNS[:1], spec=TINY, shards=0)
+
+
+def test_cli_names_an_unknown_device(tmp_path):
+    import subprocess
+    import sys
+
+    design = tmp_path / "d.json"
+    design.write_text('{"top": [[0, 6, 12, 6]], "bottom": []}')
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", "simulate", str(design), "--diameter", "13",
+                           "--device", "tpu:0"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "unknown device 'tpu:0'" in proc.stderr and "Traceback" not in proc.stderr
