@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,15 @@ class Evaluator:
         self.config = config
         self.device = device
         self.evaluations = 0
+        # Wall seconds spent inside the simulator and the most steps any sheet took, since the last take_timing().
+        self.sim_seconds = 0.0
+        self.steps_max = 0
+
+    def take_timing(self) -> dict:
+        """The simulator's share since the last call: {"sim_s", "steps_max"}; resets both."""
+        out = {"sim_s": self.sim_seconds, "steps_max": self.steps_max}
+        self.sim_seconds, self.steps_max = 0.0, 0
+        return out
 
     def __call__(self, genomes: np.ndarray) -> Scores:
         genomes = np.asarray(genomes)
@@ -45,8 +55,11 @@ class Evaluator:
         if len(genomes) == 0:
             empty = np.zeros(0)
             return Scores(empty, np.zeros((0, n, n)), empty.astype(bool), empty.astype(bool))
+        t0 = time.perf_counter()
         result = simulate([genome_to_pattern(g) for g in genomes], spec=self.spec, config=self.config,
                           device=self.device)
+        self.sim_seconds += time.perf_counter() - t0
+        self.steps_max = max(self.steps_max, int(result.steps.max()))
         self.evaluations += len(genomes)
         errors = np.full(len(genomes), np.inf)
         ok = ~result.diverged

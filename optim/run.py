@@ -16,6 +16,7 @@ import csv
 import json
 import os
 import pickle
+import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -98,6 +99,19 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
         writer.add_scalar("all/best_error", min(b["error"] for b in method.best(state)), state.generation)
         writer.add_scalar("all/evaluations", state.evaluations, state.generation)
 
+    # Wall time per generation and the simulator's share of it; not part of the checkpoint, since a resumed
+    # run must end identical to an unstopped one and wall times never are.
+    timing_path = out / "timing.json"
+    timing = json.loads(timing_path.read_text()) if resume and timing_path.exists() else []
+
+    def clock(generation: int, started: float):
+        row = {"generation": generation, "wall_s": time.perf_counter() - started, **evaluator.take_timing()}
+        timing.append(row)
+        writer.add_scalar("time/generation_s", row["wall_s"], generation)
+        writer.add_scalar("time/simulator_s", row["sim_s"], generation)
+        _write_json(timing_path, timing)
+
+    started = time.perf_counter()
     if resume:
         state = load_checkpoint(checkpoint)
         evaluator.evaluations = state.evaluations
@@ -105,6 +119,7 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
         state = method.start(evaluator)
         save_checkpoint(checkpoint, state)
         log(state)
+        clock(state.generation, started)
 
     def best_error():
         return min(b["error"] for b in method.best(state))
@@ -118,9 +133,11 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
               disable=not progress) as bar:
         bar.set_postfix(best=f"{best_error():.2%}")
         while more():
+            started = time.perf_counter()
             state = method.step(state, evaluator)
             save_checkpoint(checkpoint, state)
             log(state)
+            clock(state.generation, started)
             bar.update(1)
             bar.set_postfix(best=f"{best_error():.2%}")
     writer.close()

@@ -136,6 +136,10 @@ def test_kill_and_resume_gives_the_uninterrupted_result(tmp_path, method):
     assert resumed.returncode == 0, resumed.stderr
     for name in ("best.json", "history.json"):
         assert json.loads((killed / name).read_text()) == json.loads((whole / name).read_text())
+    # Timing carries over the kill (a generation killed between its checkpoint and its clock may be missing).
+    generations = [t["generation"] for t in json.loads((killed / "timing.json").read_text())]
+    assert generations == sorted(set(generations)) and generations[-1] == json.loads(
+        (whole / "history.json").read_text())[-1]["generation"] and len(generations) >= generation
 
 
 def test_quick_preset_writes_the_whole_run_folder(tmp_path):
@@ -152,6 +156,9 @@ def test_quick_preset_writes_the_whole_run_folder(tmp_path):
     history = json.loads((out / "history.json").read_text())
     assert [h["generation"] for h in history] == [0, 1, 2]
     assert (out / "history.csv").read_text().startswith("trial,generation,best_error,mean_error,evaluations")
+    timing = json.loads((out / "timing.json").read_text())
+    assert [t["generation"] for t in timing] == [0, 1, 2]
+    assert all(0 < t["sim_s"] <= t["wall_s"] and t["steps_max"] > 0 for t in timing)
     heights = np.load(out / "best_heights.npz")
     assert heights["heights"].shape == (1, 25, 25) and heights["target"].shape == (25, 25)
     for png in ("fibers.png", "heights.png", "error.png"):
