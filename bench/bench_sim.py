@@ -36,6 +36,13 @@ def random_designs(count: int, n: int, seed: int) -> list[FiberPattern]:
     return designs[:count]
 
 
+def save_json(path, payload):
+    """Write payload as JSON if a path was given; called after every row, so a run cut short keeps its rows."""
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(payload, indent=1))
+
+
 def device_name(device: str) -> str:
     d = wp.get_device(device)
     return d.name if d.is_cuda else f"cpu ({platform.processor() or platform.machine()})"
@@ -81,9 +88,7 @@ def main():
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
-        if args.out:  # after every row, so a run cut short keeps what it measured
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(rows, indent=1))
+        save_json(args.out, rows)
     print(f"\n{'device':<28} {'batch':>6} {'evals/s':>10} {'wall s':>8} {'steps med/max':>14} {'conv':>5}")
     for r in rows:
         print(f"{r['device']:<28} {r['batch']:>6} {r['evals_per_s']:>10.2f} {r['wall_s_median']:>8.2f} "

@@ -16,7 +16,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.bench_sim import random_designs  # noqa: E402
+from bench.bench_sim import random_designs, save_json  # noqa: E402
 from sim import SheetSpec, simulate  # noqa: E402
 
 
@@ -43,9 +43,7 @@ def main():
         rows.append({"device": args.device, "batch": args.batch, "shards": shards, "wall_s": wall,
                      "bitwise_equal_to_first": same})
         print(json.dumps(rows[-1]), flush=True)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(rows, indent=1))
+    save_json(args.out, rows)
     if not all(r["bitwise_equal_to_first"] for r in rows):
         raise SystemExit("sharded results differ")
 

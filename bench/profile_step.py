@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import warp as wp  # noqa: E402
 
-from bench.bench_sim import device_name, random_designs  # noqa: E402
+from bench.bench_sim import device_name, random_designs, save_json  # noqa: E402
 from sim import RelaxConfig, Relaxer, SheetModel, SheetSpec  # noqa: E402
 from sim.heights import heights_from_positions  # noqa: E402
 
@@ -143,9 +143,7 @@ def main():
         row = profile_batch(batch, args.device, config, spec)
         report["batches"].append(row)
         print(json.dumps(row), flush=True)
-        if args.out:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(report, indent=1))
+        save_json(args.out, report)
     print(f"\n{report['device']}: {report['limits']['copy_bandwidth_gb_s']:.0f} GB/s copy, "
           f"{report['limits']['fp32_fma_tflops']:.1f} TFLOP/s fp32")
     for r in report["batches"]:

@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.bench_sim import device_name, random_designs  # noqa: E402
+from bench.bench_sim import device_name, random_designs, save_json  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
 
 DEFAULT_VARIANTS = [
@@ -75,9 +75,7 @@ def main():
                "deviation": deviation.tolist(), "steps": steps.tolist()}
         rows.append(row)
         print(json.dumps(row), flush=True)
-        if args.out:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(rows, indent=1))
+        save_json(args.out, rows)
     print(f"\n{'variant':<58} {'steps med/p90/max':>20} {'conv':>5} {'off med/max':>16} {'saddle-scale':>16} "
           f"{'wall':>6}")
     for r in rows:
