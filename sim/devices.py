@@ -44,14 +44,12 @@ def plan_shards(batch: int, devices: list[str], shards: int | None = None) -> li
     By default a GPU takes one shard, and the CPU one per core: Warp's CPU kernels run on one thread, and
     a thread per shard keeps every core busy.
     """
+    cuda = [wp.get_device(d).is_cuda for d in devices]
+    if any(cuda) and not all(cuda):  # the CPU is so much slower that mixing would only wait for it
+        raise ValueError(f"devices {devices}: use either the CPU or GPUs, not both in one batch")
     if shards is None:
-        shards = sum(usable_cores() if not wp.get_device(d).is_cuda else 1 for d in devices)
+        shards = len(devices) if all(cuda) else len(devices) * usable_cores()
     if not isinstance(shards, (int, np.integer)) or shards < 1:
         raise ValueError(f"shards must be a positive integer, got {shards!r}")
-    count = max(1, min(int(shards), batch))
-    parts = np.array_split(np.arange(batch), count)
-    cpu = [d for d in devices if not wp.get_device(d).is_cuda]
-    gpu = [d for d in devices if wp.get_device(d).is_cuda]
-    if cpu and gpu:  # the CPU is so much slower that mixing would only wait for it
-        raise ValueError(f"devices {devices}: use either the CPU or GPUs, not both in one batch")
+    parts = np.array_split(np.arange(batch), max(1, min(int(shards), batch)))
     return [(devices[k % len(devices)], idx) for k, idx in enumerate(parts)]

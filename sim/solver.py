@@ -66,9 +66,8 @@ class Relaxer:
         self.config = config
         dev = model.device
         B, V = model.batch, model.grid.voxel_count
-        cuda = wp.get_device(dev).is_cuda
         # On the CPU every voxel is its own block (Warp's CPU tiles are one thread wide).
-        self.block = BLOCK if cuda else 1
+        self.block = BLOCK if self.cuda else 1
         self.threads = -(-V // self.block) * self.block
         self.state = SheetState.rest(B, V, dev)
         vec = lambda shape: wp.zeros(shape, dtype=wp.vec3, device=dev)  # noqa: E731
@@ -133,14 +132,14 @@ class Relaxer:
             for _ in range(every):
                 self._step()
             return
-        # A short graph replayed a few times costs less to capture (every batch captures its own).
-        length = max(k for k in range(1, min(every, GRAPH_STEPS) + 1) if every % k == 0)
         if self._graph is None:
+            # A short graph replayed a few times costs less to capture (every batch captures its own).
+            length = max(k for k in range(1, min(every, GRAPH_STEPS) + 1) if every % k == 0)
             with wp.ScopedCapture(device=self.model.device) as capture:
                 for _ in range(length):
                     self._step()
-            self._graph = capture.graph
-        for _ in range(every // length):
+            self._graph, self._replays = capture.graph, every // length
+        for _ in range(self._replays):
             wp.capture_launch(self._graph)
 
     def _sheets_done(self) -> int:
