@@ -2,16 +2,19 @@
 # One GPU benchmark stage on the lent machine, results under $OUT/<stage>/ (tarred, so they all come back).
 #   bench/gpu_run.sh STAGE [TREE]
 # TREE is the source tree to time (default: this checkout; .before holds the previous version's sim/).
+# NAME renames the result (default: the tree's folder name).
 set -u
 stage=$1
 tree=${2:-$PWD}
-name=$(basename "$tree")
+name=${NAME:-$(basename "$tree")}
 out=${OUT:-/tmp/out}/$stage-$name
 mkdir -p "$out"
 export PYTHONPATH=/tmp/site:$tree
 cd "$tree"
 nvidia-smi --query-gpu=name,memory.total,clocks.max.sm,clocks.max.mem --format=csv > "$out/gpu.csv"
 case $stage in
+  check) t0=$EPOCHREALTIME; python3 bench/check_device.py --device cuda --out "$out/check.npz" > "$out/check.json"
+         python3 -c "print('first_run_s', $EPOCHREALTIME - $t0)" | tee "$out/wall.txt" ;;
   profile) python3 bench/profile_step.py --device cuda --batches "${BATCHES:-1,64,512}" --out "$out/profile.json" ;;
   bench) python3 bench/bench_sim.py --device cuda --batches "${BATCHES:-1,8,64,256,1024}" \
            --repeats "${REPEATS:-3}" --out "$out/bench.json" ;;
