@@ -18,7 +18,7 @@ import numpy as np
 from sim.fibers import fiber_mask
 
 from .evaluate import Evaluator, genome_to_pattern
-from .ga import SearchConfig, evaluate_new, mutate, random_genomes, record_history, trial_rngs
+from .ga import SearchConfig, evaluate_new, known_tops, mutate, random_genomes, record_history, trial_rngs
 
 EXTRAS = ("length", "count", "crossings")
 
@@ -108,8 +108,8 @@ class AFPO:
         c, n = self.config, evaluator.spec.diameter_voxels
         rngs = trial_rngs(c.seed, c.trials)
         pop = np.stack([random_genomes(r, c.population, c.fibers_per_face, n) for r in rngs])
-        memo = [dict() for _ in rngs]
-        errors, tops, new = evaluate_new(memo, pop, evaluator, n)
+        memo = [{} for _ in rngs]
+        errors, tops, new = evaluate_new(memo, pop, evaluator, n, known=[{} for _ in rngs])
         state = AFPOState(0, pop, np.zeros(errors.shape), errors, np.stack([self._extras(p, n) for p in pop]),
                           tops, rngs, [], memo, new)
         self._record(state)
@@ -124,7 +124,8 @@ class AFPO:
             children.append(random_genomes(rng, 1, c.fibers_per_face, n)[0])
             kids.append(np.stack(children))
             kid_ages.append(np.append(state.ages[t, parents] + 1, 0.0))
-        errors, tops, new = evaluate_new(state.memo, kids, evaluator, n)
+        errors, tops, new = evaluate_new(state.memo, kids, evaluator, n,
+                                         known=known_tops(state.population, state.tops))
         for t in range(c.trials):
             pool = np.concatenate([state.population[t], kids[t]])
             ages = np.concatenate([state.ages[t] + 1, kid_ages[t]])

@@ -82,6 +82,7 @@ class CMAES:
             # A diverged sheet (inf) is told as a large finite error, which pycma needs.
             es.tell(list(xs[t]), list(np.where(np.isfinite(errors[t]), errors[t], 1e3)))
             k = int(np.argmin(errors[t]))
+            # Only a new genome can beat the best so far, so a repeat's top (NaN here) is never taken.
             if errors[t, k] < state.best_errors[t]:
                 state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[t, k], genomes[t][k], tops[t, k]
         state.generation += 1

@@ -86,7 +86,7 @@ def next_generation(rng, population, errors, n):
 @dataclass
 class GAState:
     """Everything needed to resume: populations (T, p, 2, k, 4), errors (T, p), tops (T, p, n, n),
-    RNG states, the generation just finished, the history, and each trial's memo of evaluated genomes."""
+    RNG states, the generation just finished, the history, and each trial's memo (genome -> error)."""
 
     generation: int
     population: np.ndarray
@@ -102,29 +102,53 @@ def _key(genome: np.ndarray) -> bytes:
     return np.ascontiguousarray(genome, dtype=np.int16).tobytes()
 
 
-def evaluate_new(state_memo, genomes_per_trial, evaluator: Evaluator, n):
-    """Errors and tops for each trial's genomes, simulating only genomes never evaluated before
-    (elites, repeats), all trials' new ones in one batch."""
-    todo, where = [], []
+def evaluate_new(memo, genomes_per_trial, evaluator: Evaluator, n, known=None):
+    """Errors (T, p) and tops (T, p, n, n) for each trial's genomes, and how many were new.
+
+    Only genomes never evaluated before are counted and simulated, all trials' in one batch. ``memo[t]``
+    maps each genome trial t ever evaluated to its error alone: keeping every sheet's heights as well
+    made each checkpoint hundreds of MB by the end of a run. ``known[t]`` (genome key -> top), the tops
+    at hand such as the current population's, supplies a repeat's top; a repeat whose top is not known
+    is simulated again, uncounted, which gives the same top since a sheet settles the same in any batch.
+    With ``known=None`` the caller needs no tops of repeats, and they come back as NaN.
+    """
+    todo, where, again = [], [], []
     for t, genomes in enumerate(genomes_per_trial):
         for k, g in enumerate(genomes):
-            if _key(g) not in state_memo[t]:
+            key = _key(g)
+            if key not in memo[t]:
                 todo.append(g)
                 where.append((t, k))
-    scores = evaluator(np.array(todo) if todo else np.zeros((0,)))
+            elif known is not None and key not in known[t]:
+                again.append((t, k))
+    batch = todo + [genomes_per_trial[t][k] for t, k in again]
+    scores = evaluator(np.array(batch) if batch else np.zeros((0,)))
+    tops = np.full((len(genomes_per_trial), len(genomes_per_trial[0]), n, n), np.nan)
     for (t, k), err, top in zip(where, scores.errors, scores.tops):
-        state_memo[t][_key(genomes_per_trial[t][k])] = (float(err), top)
-    errors = np.array([[state_memo[t][_key(g)][0] for g in genomes] for t, genomes in enumerate(genomes_per_trial)])
-    tops = np.array([[state_memo[t][_key(g)][1] for g in genomes] for t, genomes in enumerate(genomes_per_trial)])
+        memo[t][_key(genomes_per_trial[t][k])] = float(err)
+        tops[t, k] = top
+    for (t, k), top in zip(again, scores.tops[len(todo):]):
+        tops[t, k] = top
+    errors = np.array([[memo[t][_key(g)] for g in genomes] for t, genomes in enumerate(genomes_per_trial)])
+    if known is not None:
+        for t, genomes in enumerate(genomes_per_trial):
+            for k, g in enumerate(genomes):
+                if np.isnan(tops[t, k, 0, 0]) and _key(g) in known[t]:
+                    tops[t, k] = known[t][_key(g)]
     return errors, tops, len(todo)
+
+
+def known_tops(population: np.ndarray, tops: np.ndarray) -> list[dict]:
+    """Per trial: genome key -> top, for a population (T, p, ...) and its tops (T, p, n, n)."""
+    return [{_key(g): top for g, top in zip(genomes, trial_tops)} for genomes, trial_tops in zip(population, tops)]
 
 
 def start(config: GAConfig, evaluator: Evaluator) -> GAState:
     n = evaluator.spec.diameter_voxels
     rngs = trial_rngs(config.seed, config.trials)
     population = np.stack([random_genomes(r, config.population, config.fibers_per_face, n) for r in rngs])
-    memo = [dict() for _ in rngs]
-    errors, tops, new = evaluate_new(memo, population, evaluator, n)
+    memo = [{} for _ in rngs]
+    errors, tops, new = evaluate_new(memo, population, evaluator, n, known=[{} for _ in rngs])
     state = GAState(0, population, errors, tops, rngs, [], memo, new)
     _record(state)
     return state
@@ -135,7 +159,8 @@ def step(state: GAState, evaluator: Evaluator) -> GAState:
     n = evaluator.spec.diameter_voxels
     population = np.stack([next_generation(r, p, e, n)[1]
                            for r, p, e in zip(state.rngs, state.population, state.errors)])
-    errors, tops, new = evaluate_new(state.memo, population, evaluator, n)
+    errors, tops, new = evaluate_new(state.memo, population, evaluator, n,
+                                     known=known_tops(state.population, state.tops))
     state.generation += 1
     state.population, state.errors, state.tops = population, errors, tops
     state.evaluations += new

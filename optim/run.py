@@ -51,7 +51,13 @@ def save_checkpoint(path: Path, state):
 
 
 def load_checkpoint(path: Path):
-    return pickle.loads(path.read_bytes())
+    state = pickle.loads(path.read_bytes())
+    # Checkpoints of 0.1 kept each sheet's (error, top) in the memo; only the error is kept now.
+    for memo in getattr(state, "memo", []):
+        for key, value in memo.items():
+            if isinstance(value, tuple):
+                memo[key] = value[0]
+    return state
 
 
 def _write_json(path: Path, obj):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from optim.evaluate import Evaluator, genome_to_pattern
-from optim.ga import GAConfig, mutate, next_generation, start, step, tournament, trial_rngs
+from optim.ga import GAConfig, evaluate_new, mutate, next_generation, start, step, tournament, trial_rngs
 from sim import SheetSpec, simulate
 from sim.metrics import simulation_error
 from sim.targets import saddle
@@ -69,6 +69,21 @@ def test_errors_are_the_simulators(evaluator):
     genome = state.population[0, 1]
     direct = simulate(genome_to_pattern(genome), spec=TINY)
     assert state.errors[0, 1] == pytest.approx(simulation_error(direct.top[0], evaluator.target))
+
+
+def test_memo_keeps_errors_and_a_repeat_gets_its_own_top(evaluator):
+    """A genome seen before is not counted again; its top comes from the known tops, or is simulated again."""
+    rng = np.random.default_rng(4)
+    genomes = np.stack([np.sort(rng.integers(0, 15, size=(2, 2, 4)), axis=-1) for _ in range(3)])[None]
+    memo = [{}]
+    errors, tops, new = evaluate_new(memo, genomes, evaluator, 15, known=[{}])
+    assert new == 3 and all(isinstance(v, float) for v in memo[0].values())
+    again, again_tops, new = evaluate_new(memo, genomes[:, ::-1], evaluator, 15, known=[{}])
+    assert new == 0
+    np.testing.assert_array_equal(again, errors[:, ::-1])
+    np.testing.assert_array_equal(again_tops, tops[:, ::-1])
+    _, unknown, _ = evaluate_new(memo, genomes, evaluator, 15)
+    assert np.isnan(unknown).all()
 
 
 def test_fibers_off_the_disc_are_inert(evaluator):
@@ -210,3 +225,13 @@ def test_random_control_is_seeded_and_in_the_papers_range():
 
     assert random_control(5, seed=1) == random_control(5, seed=1)
     assert 12 < random_control(5) < 22 and 12 < random_control(7) < 22
+
+
+def test_an_older_checkpoint_with_tops_in_its_memo_still_loads(tmp_path, evaluator):
+    from optim.run import load_checkpoint
+
+    state = start(GAConfig(fibers_per_face=1, population=2, generations=1, seed=2), evaluator)
+    errors = dict(state.memo[0])
+    state.memo[0] = {k: (v, np.zeros((15, 15))) for k, v in errors.items()}
+    (tmp_path / "checkpoint.pkl").write_bytes(pickle.dumps(state))
+    assert load_checkpoint(tmp_path / "checkpoint.pkl").memo[0] == errors
