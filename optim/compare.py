@@ -112,7 +112,7 @@ def plot_target(path, name, method_curves, budget):
 
 
 def markdown(rows, budget, seeds, spec) -> str:
-    lines = [f"# Optimizer comparison", "",
+    lines = ["# Optimizer comparison", "",
              f"Budget {budget} simulated sheets per seed, {seeds} seed(s), {spec.diameter_voxels}-voxel sheet.", "",
              "| target | method | mean error | best | std | sheets (all seeds) | wall s |", "|---|---|---|---|---|---|---|"]
     for r in rows:

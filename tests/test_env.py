@@ -6,7 +6,6 @@ import gymnasium
 import numpy as np
 import pytest
 
-import envs
 from envs import FiberSheetEnv, FiberSheetVectorEnv, TargetDistribution
 from sim import RelaxConfig, SheetSpec
 from sim.targets import TargetError

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from optim.evaluate import Evaluator, genome_to_pattern
-from optim.ga import GAConfig, evaluate_new, mutate, next_generation, start, step, tournament, trial_rngs
+from optim.ga import GAConfig, evaluate_new, mutate, start, step, tournament
 from sim import SheetSpec, simulate
 from sim.metrics import simulation_error
 from sim.targets import saddle

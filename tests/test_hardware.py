@@ -4,7 +4,6 @@ error, and the fabrication template. No camera is attached: frames are rendered 
 import json
 import subprocess
 import sys
-import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np
