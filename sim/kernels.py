@@ -164,6 +164,7 @@ def _voxel_loads_kernel(blocks: bool):
         voxel_size: float,
         voxel_count: int,
         divergence_strain: float,
+        motion_weight: float,
         done: wp.array(dtype=wp.int32),
         force: wp.array2d(dtype=wp.vec3),
         moment: wp.array2d(dtype=wp.vec3),
@@ -177,8 +178,8 @@ def _voxel_loads_kernel(blocks: bool):
         no per-bond scratch and no atomics, and the result does not depend on the launch. Each block then
         reduces, in a fixed tree, power = F.v + M.w, kinetic = m v^2 + J w^2, drive = F^2/m + M^2/J and the
         residual = the largest |F|/(m L) or |M|/J (with the stiffness-scaled masses, the step each voxel would
-        take alone), into sums[b, block]; fire_control adds the blocks up in order. On the CPU each voxel writes
-        its own entry instead: Warp's CPU tiles are one thread wide, and their one shared arena would keep two
+        take alone) or, scaled by motion_weight, |v|/L or |w| (how far it moves in unit time), into
+        sums[b, block]; fire_control adds the blocks up in order. On the CPU each voxel writes its own entry instead: Warp's CPU tiles are one thread wide, and their one shared arena would keep two
         threads from stepping two shards at once.
         """
         b, v = wp.tid()
@@ -221,6 +222,7 @@ def _voxel_loads_kernel(blocks: bool):
             kinetic = mv * wp.dot(u, u) + jv * wp.dot(w, w)
             drive = wp.dot(f, f) / mv + wp.dot(m, m) / jv
             residual = wp.max(wp.length(f) / (mv * voxel_size), wp.length(m) / jv)
+            residual = wp.max(residual, motion_weight * wp.max(wp.length(u) / voxel_size, wp.length(w)))
         if wp.static(not blocks):
             if v < voxel_count:
                 sums[b, v] = wp.vec4(power, kinetic, drive, residual)
@@ -249,6 +251,7 @@ def _fire_control_kernel(blocks: bool):
         ramp_steps: int,
         max_steps: int,
         tolerance: float,
+        settle_steps: int,
         dt_max: float,
         dt_min: float,
         alpha_start: float,
@@ -260,6 +263,7 @@ def _fire_control_kernel(blocks: bool):
         dt: wp.array(dtype=float),
         alpha: wp.array(dtype=float),
         positive_steps: wp.array(dtype=wp.int32),
+        calm_steps: wp.array(dtype=wp.int32),
         mix: wp.array(dtype=float),
         quench: wp.array(dtype=wp.int32),
         steps: wp.array(dtype=wp.int32),
@@ -302,9 +306,13 @@ def _fire_control_kernel(blocks: bool):
         residual[b] = res
         step = steps[b]
         if step >= ramp_steps and res < tolerance:
-            converged[b] = 1
-            done[b] = 1
-            return
+            calm_steps[b] = calm_steps[b] + 1
+            if calm_steps[b] >= settle_steps:
+                converged[b] = 1
+                done[b] = 1
+                return
+        else:
+            calm_steps[b] = 0
         if step >= max_steps:
             done[b] = 1
             return

@@ -81,6 +81,7 @@ class Relaxer:
         self.mix = flt(B)
         self.quench = itg(B)
         self.positive_steps = itg(B)
+        self.calm_steps = itg(B)
         self.steps = itg(B)
         self.actuation = flt(B)
         self.residual = flt(B, np.inf)
@@ -96,15 +97,15 @@ class Relaxer:
         kernel = kernels.voxel_loads_blocks if self.block > 1 else kernels.voxel_loads_voxels
         loads = wp.launch(kernel, dim=(B, self.threads), block_dim=self.block, device=dev, inputs=[
             s.disp, s.rot, s.vel, s.omega, m.voxel_nbr, m.modulus, m.growth, m.mass, m.inertia, self.actuation,
-            m.voxel_size_m, V, c.divergence_strain, self.done], outputs=[
+            m.voxel_size_m, V, c.divergence_strain, c.motion_weight, self.done], outputs=[
             self.force, self.moment, self.sums, self.overstrained], record_cmd=True)
         control_kernel = kernels.fire_control_blocks if self.block > 1 else kernels.fire_control_voxels
         lanes = CONTROL_BLOCK if self.block > 1 else 1
         control = wp.launch(control_kernel, dim=(B, lanes), block_dim=lanes, device=dev, inputs=[
-            self.sums, self.overstrained, c.ramp_steps, c.max_steps, c.tolerance, c.dt_max, c.dt_min,
+            self.sums, self.overstrained, c.ramp_steps, c.max_steps, c.tolerance, c.settle_steps, c.dt_max, c.dt_min,
             c.fire_alpha_start, c.fire_alpha_decay, c.fire_dt_grow, c.fire_dt_shrink, c.fire_delay_steps,
             int(c.method == "fire")], outputs=[
-            self.dt, self.alpha, self.positive_steps, self.mix, self.quench, self.steps, self.actuation,
+            self.dt, self.alpha, self.positive_steps, self.calm_steps, self.mix, self.quench, self.steps, self.actuation,
             self.residual, self.done, self.converged, self.diverged], record_cmd=True)
         damping = c.damping if c.method == "damped" else 0.0
         backtrack = c.fire_backtrack if c.method == "fire" else 0.0

@@ -70,9 +70,15 @@ class RelaxConfig:
     mass and inertia that give it the same critical time step, which is a diagonal preconditioner and
     leaves the equilibrium unchanged. Time is therefore in scaled units (the Gershgorin bound puts the stability limit at dt = 2).
 
-    A sheet is settled when, after the inflation ramp, its residual falls under ``tolerance``. The
-    residual is the largest step a voxel would take to balance its force or moment alone (|F|/k for
-    translation, |M|/k_rot for rotation), relative to the voxel size: a dimensionless displacement.
+    A sheet is settled when, after the inflation ramp, its residual has stayed under ``tolerance`` for
+    ``settle_steps`` steps in a row. The residual is the largest step a voxel would take to balance its
+    force or moment alone (|F|/k for translation, |M|/k_rot for rotation), relative to the voxel size: a
+    dimensionless displacement. With ``motion_weight`` 1 it also holds each voxel's motion per unit time
+    (|v|/L, |w|), so a sheet still coasting along a soft bending mode, where the forces are tiny but the
+    shape is still changing, is not called settled; the few steps in a row keep the moment just after a
+    FIRE restart, when every velocity is zero, from passing for rest. With the force test alone, 22 % of
+    random 50-voxel designs stopped more than 5 % (Σ|Δh|/Σ|h|) from their equilibrium, the worst 46 %;
+    with both, 0.8 % and 6 %, for 39 % more steps (bench/NOTES.md).
     """
 
     # "fire" (default) or "damped": plain explicit stepping with viscous damping, the Voxelyze-style baseline.
@@ -81,6 +87,8 @@ class RelaxConfig:
     # Inflation follows a half-cosine from 0 to full growth over this many steps, then is held.
     ramp_steps: int = 500
     tolerance: float = 1e-6
+    motion_weight: float = 1.0
+    settle_steps: int = 10
     # The host looks at the per-sheet flags every this many steps (one device sync).
     check_every: int = 250
     dt_start: float = 0.25
@@ -105,13 +113,15 @@ class RelaxConfig:
             raise ValueError(f"method must be 'fire' or 'damped', got {self.method!r}")
         if not 0.0 <= self.damping < 1.0:
             raise ValueError(f"damping must be in [0, 1), got {self.damping!r}")
-        positive_ints = ("max_steps", "ramp_steps", "check_every")
+        positive_ints = ("max_steps", "ramp_steps", "check_every", "settle_steps")
         for name in positive_ints:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if self.ramp_steps >= self.max_steps:
             raise ValueError(f"ramp_steps ({self.ramp_steps}) must be below max_steps ({self.max_steps})")
+        if not (math.isfinite(self.motion_weight) and self.motion_weight >= 0.0):
+            raise ValueError(f"motion_weight must be a finite number >= 0, got {self.motion_weight!r}")
         if not 0.0 <= self.fire_backtrack <= 1.0:
             raise ValueError(f"fire_backtrack must be in [0, 1], got {self.fire_backtrack!r}")
         for name in ("tolerance", "dt_start", "dt_max", "dt_min", "divergence_strain"):
