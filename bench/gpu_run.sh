@@ -25,4 +25,5 @@ case $stage in
         > "$out/ga.log" 2> "$out/ga.err"
       python3 -c "print('wall_s', $EPOCHREALTIME - $t0)" | tee "$out/wall.txt"; tail -3 "$out/ga.log" ;;
 esac
+rm -f "$out/run/checkpoint.pkl"  # the run's state, not a result
 tar -C "${OUT:-/tmp/out}" -czf "${OUT:-/tmp/out}/$stage-$name.tgz" "$stage-$name" && rm -rf "$out"

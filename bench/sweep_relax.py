@@ -4,7 +4,8 @@
     python bench/sweep_relax.py --variants '{"dt_max": 1.5}' '{"ramp_steps": 200}'
 
 Every variant's top-layer heights are compared, sheet by sheet (sum |dh| / sum |h|), with the equilibrium:
-the same designs relaxed to a far tighter tolerance (``--reference-tolerance``). The default
+the same designs relaxed to a far tighter test (``--reference``; with motion in the residual, 1e-7 is below
+the float32 floor, so the reference runs its full ``--reference-steps``). The default
 ``RelaxConfig()`` runs first; a faster variant is worth keeping only if it lands no farther from the
 equilibrium than the default does.
 """
@@ -25,7 +26,8 @@ from bench.bench_sim import device_name, random_designs, save_json  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
 
 DEFAULT_VARIANTS = [
-    {"dt_max": 1.0}, {"dt_max": 1.2}, {"fire_alpha_start": 0.25}, {"ramp_steps": 250}, {"fire_backtrack": 0.5},
+    {"motion_weight": 0.0, "settle_steps": 1}, {"settle_steps": 1}, {"settle_steps": 5}, {"settle_steps": 20},
+    {"tolerance": 2e-6}, {"dt_max": 1.2},
 ]
 
 
@@ -36,18 +38,22 @@ def main():
     ap.add_argument("--diameter", type=int, default=50)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--variants", nargs="*", type=json.loads)
-    ap.add_argument("--reference-tolerance", type=float, default=1e-7)
+    ap.add_argument("--pick", help="comma-separated indices: time only these of the batch's designs")
+    ap.add_argument("--reference", type=json.loads, default={"tolerance": 1e-7, "motion_weight": 1.0, "settle_steps": 50},
+                    help="RelaxConfig overrides of the equilibrium run (JSON)")
     ap.add_argument("--reference-steps", type=int, default=30_000)
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     spec = SheetSpec(diameter_voxels=args.diameter)
     designs = random_designs(args.batch, args.diameter, args.seed)
+    if args.pick:
+        designs = [designs[int(k)] for k in args.pick.split(",")]
     variants = [{}] + (args.variants if args.variants is not None else DEFAULT_VARIANTS)
     simulate(designs[:1], spec=spec, device=args.device)  # compile
-    tight = RelaxConfig(tolerance=args.reference_tolerance, max_steps=args.reference_steps)
+    tight = RelaxConfig(**{"max_steps": args.reference_steps, **args.reference})
     reference = simulate(designs, spec=spec, config=tight, device=args.device)
     base = np.nan_to_num(reference.top)
-    print(f"reference: tolerance {tight.tolerance:g}, steps median {np.median(reference.steps):.0f} max "
+    print(f"reference: {json.dumps(args.reference)}, steps median {np.median(reference.steps):.0f} max "
           f"{reference.steps.max()}, settled {reference.converged.mean():.2f}", flush=True)
     rows = []
     for overrides in variants:
@@ -69,7 +75,7 @@ def main():
                "steps_median": float(np.median(steps)), "steps_p90": float(np.percentile(steps, 90)),
                "steps_max": int(steps.max()), "steps_mean": float(steps.mean()),
                "converged": float(result.converged.mean()), "diverged": int(result.diverged.sum()),
-               "reference_tolerance": tight.tolerance,
+               "reference": args.reference, "reference_steps_max": int(reference.steps.max()),
                "deviation_median": float(np.median(deviation)), "deviation_max": float(deviation.max()),
                "saddle_scale_median": float(np.median(on_saddle)), "saddle_scale_max": float(on_saddle.max()),
                "deviation": deviation.tolist(), "steps": steps.tolist()}
