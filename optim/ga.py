@@ -112,29 +112,26 @@ def evaluate_new(memo, genomes_per_trial, evaluator: Evaluator, n, known=None):
     is simulated again, uncounted, which gives the same top since a sheet settles the same in any batch.
     With ``known=None`` the caller needs no tops of repeats, and they come back as NaN.
     """
+    keys = [[_key(g) for g in genomes] for genomes in genomes_per_trial]
+    tops = np.full((len(genomes_per_trial), len(genomes_per_trial[0]), n, n), np.nan)
     todo, where, again = [], [], []
     for t, genomes in enumerate(genomes_per_trial):
-        for k, g in enumerate(genomes):
-            key = _key(g)
+        for k, (g, key) in enumerate(zip(genomes, keys[t])):
             if key not in memo[t]:
                 todo.append(g)
                 where.append((t, k))
-            elif known is not None and key not in known[t]:
+            elif known is not None and key in known[t]:
+                tops[t, k] = known[t][key]
+            elif known is not None:
                 again.append((t, k))
     batch = todo + [genomes_per_trial[t][k] for t, k in again]
     scores = evaluator(np.array(batch) if batch else np.zeros((0,)))
-    tops = np.full((len(genomes_per_trial), len(genomes_per_trial[0]), n, n), np.nan)
     for (t, k), err, top in zip(where, scores.errors, scores.tops):
-        memo[t][_key(genomes_per_trial[t][k])] = float(err)
+        memo[t][keys[t][k]] = float(err)
         tops[t, k] = top
     for (t, k), top in zip(again, scores.tops[len(todo):]):
         tops[t, k] = top
-    errors = np.array([[memo[t][_key(g)] for g in genomes] for t, genomes in enumerate(genomes_per_trial)])
-    if known is not None:
-        for t, genomes in enumerate(genomes_per_trial):
-            for k, g in enumerate(genomes):
-                if np.isnan(tops[t, k, 0, 0]) and _key(g) in known[t]:
-                    tops[t, k] = known[t][_key(g)]
+    errors = np.array([[memo[t][key] for key in trial_keys] for t, trial_keys in enumerate(keys)])
     return errors, tops, len(todo)
 
 
