@@ -19,7 +19,10 @@ import numpy as np  # noqa: E402
 
 from sim import RelaxConfig, SheetSpec  # noqa: E402
 
-METHODS = ("ga", "cmaes", "afpo", "ppo")
+METHODS = ("memetic", "ga", "cmaes", "afpo", "ppo", "ngopt")
+# Sheets per generation: the paper's 20 for its GA and the methods compared with it; the batched methods
+# take larger generations, which cost a GPU about as much time as one sheet.
+POPULATION = {"ga": 20, "cmaes": 20, "afpo": 20, "memetic": 48, "ngopt": 48}
 
 
 def check_methods(methods) -> list[str]:
@@ -53,6 +56,7 @@ def run_one(method_name, target, folder, budget, seeds, population, k, spec, rel
                         device=device, progress=progress)
         history = json.loads((folder / "history.json").read_text())
     else:
+        population = POPULATION[method_name] if population is None else population * POPULATION[method_name] // 20
         per_generation = population - 1 if method_name == "ga" else population
         generations = 1 + max(0, (budget - population) // per_generation)
         if budget < population:
@@ -69,7 +73,7 @@ def run_one(method_name, target, folder, budget, seeds, population, k, spec, rel
             "wall_s": wall, "folder": str(folder)}, curves(history, seeds)
 
 
-def compare(out: Path, targets, methods, budget: int, seeds: int, population: int = 20, spec=SheetSpec(),
+def compare(out: Path, targets, methods, budget: int, seeds: int, population: int | None = None, spec=SheetSpec(),
             relax=RelaxConfig(), device="cpu", progress=True) -> list[dict]:
     methods = check_methods(methods)
     out = Path(out)
@@ -98,9 +102,12 @@ def plot_target(path, name, method_curves, budget):
             idx = np.searchsorted(evals, grid, side="right") - 1
             stacked.append(np.where(idx >= 0, best[np.clip(idx, 0, None)], np.nan))
         stacked = np.array(stacked) * 100
+        # Before a method's first generation is done there is nothing to draw (all NaN): leave those out.
+        seen = np.isfinite(stacked).any(axis=0)
+        stacked = stacked[:, seen]
         mean, lo, hi = np.nanmean(stacked, 0), np.nanmin(stacked, 0), np.nanmax(stacked, 0)
-        ax.plot(grid, mean, color=f"C{k}", label=m)
-        ax.fill_between(grid, lo, hi, color=f"C{k}", alpha=0.2)
+        ax.plot(grid[seen], mean, color=f"C{k}", label=m)
+        ax.fill_between(grid[seen], lo, hi, color=f"C{k}", alpha=0.2)
     ax.set_xlabel("simulated sheets (per seed)")
     ax.set_ylabel("best simulation error (%)")
     ax.set_title(f"{name}: mean over seeds, band = min..max")

@@ -73,15 +73,21 @@ def make_method(name: str, **settings):
     from optim.afpo import AFPO, AFPOConfig
     from optim.cmaes import CMAES, CMAConfig
     from optim.ga import GA, GAConfig
+    from optim.memetic import Memetic, MemeticConfig
+    from optim.ngopt import NGConfig, NGOpt
 
     objectives = tuple(settings.pop("objectives", ()) or ())
+    if name == "memetic":
+        return Memetic(MemeticConfig(**settings))
+    if name == "ngopt":
+        return NGOpt(NGConfig(**settings))
     if name == "ga":
         return GA(GAConfig(**settings))
     if name == "cmaes":
         return CMAES(CMAConfig(**settings))
     if name == "afpo":
         return AFPO(AFPOConfig(objectives=objectives, **settings))
-    raise ValueError(f"unknown method {name!r}; choose from ga, cmaes, afpo (ppo: fibersheet train)")
+    raise ValueError(f"unknown method {name!r}; choose from memetic, ga, cmaes, afpo, ngopt (ppo: fibersheet train)")
 
 
 def cmd_evolve(args) -> int:
@@ -190,7 +196,7 @@ def cmd_compare(args) -> int:
     budget = args.budget if args.budget is not None else (40 if args.quick else 2400)
     seeds = args.seeds if args.seeds is not None else (2 if args.quick else 3)
     diameter = args.diameter if args.diameter is not None else (15 if args.quick else 50)
-    population = 10 if args.quick else 20
+    population = 10 if args.quick else None
     rows = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
                    SheetSpec(diameter_voxels=diameter), RelaxConfig(), _device(args.device))
     print((args.out / "compare.md").read_text())
