@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.cli import make_method  # noqa: E402
+from optim.methods import make_method  # noqa: E402
 from optim.run import evolve  # noqa: E402
 from sim import RelaxConfig, SheetSpec  # noqa: E402
 

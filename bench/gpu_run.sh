@@ -21,7 +21,7 @@ case $stage in
   shards) python3 bench/check_shards.py --device cuda --batch "${BATCH:-64}" --shards 1,2,4 --out "$out/shards.json" ;;
   sweep) python3 bench/sweep_relax.py --device cuda --batch "${BATCH:-512}" --out "$out/sweep.json" ;;
   ga) t0=$EPOCHREALTIME
-      python3 -m sim.cli evolve --device cuda --target "${TARGET:-saddle}" --trials 3 --out "$out/run" \
+      python3 -m fibersheet evolve --device cuda --target "${TARGET:-saddle}" --trials 3 --out "$out/run" \
         > "$out/ga.log" 2> "$out/ga.err"
       python3 -c "print('wall_s', $EPOCHREALTIME - $t0)" | tee "$out/wall.txt"; tail -3 "$out/ga.log" ;;
 esac

@@ -19,6 +19,8 @@ import numpy as np  # noqa: E402
 
 from sim import RelaxConfig, SheetSpec  # noqa: E402
 
+from .methods import make_method  # noqa: E402
+
 METHODS = ("ga", "cmaes", "afpo", "ppo")
 
 
@@ -41,8 +43,6 @@ def curves(history, trials):
 
 
 def run_one(method_name, target, folder, budget, seeds, population, k, spec, relax, device, progress):
-    from sim.cli import make_method
-
     from .run import evolve
 
     t0 = time.perf_counter()

@@ -10,7 +10,7 @@ from sim import hand_saddle
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run([sys.executable, "-m", "fibersheet", *args], capture_output=True, text=True, timeout=600)
 
 
 def test_simulate_a_batch_writes_npz_and_png(tmp_path):
@@ -49,3 +49,10 @@ def test_missing_gpu_is_a_clear_error(tmp_path):
     design.write_text(json.dumps(hand_saddle().to_dict()))
     proc = run("simulate", str(design), "--device", "cuda")
     assert proc.returncode != 0 and "no CUDA device" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_python_m_fibersheet_is_the_command():
+    proc = subprocess.run([sys.executable, "-m", "fibersheet", "--help"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "usage: fibersheet" in proc.stdout
+    for command in ("simulate", "evolve", "compare", "capture", "template", "train", "design", "report"):
+        assert command in proc.stdout

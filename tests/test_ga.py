@@ -121,7 +121,7 @@ def test_bad_settings_are_clear_errors():
 
 
 def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, timeout=900, **kw)
+    return subprocess.run([sys.executable, "-m", "fibersheet", *args], capture_output=True, text=True, timeout=900, **kw)
 
 
 SMALL_RUN = ["evolve", "--diameter", "15", "--population", "5", "--generations", "10", "--trials", "2",
@@ -133,7 +133,7 @@ def test_kill_and_resume_gives_the_uninterrupted_result(tmp_path, method):
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     run = SMALL_RUN + ["--method", method]
     assert cli(*run, "--out", str(whole)).returncode == 0
-    proc = subprocess.Popen([sys.executable, "-m", "sim.cli", *run, "--out", str(killed)],
+    proc = subprocess.Popen([sys.executable, "-m", "fibersheet", *run, "--out", str(killed)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     generation = -1

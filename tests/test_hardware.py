@@ -56,7 +56,7 @@ def test_capture_cli_gives_a_small_transfer_error_against_the_true_design(record
     design = tmp_path / "design.json"
     design.write_text(json.dumps(hand_saddle().to_dict()))
     out = tmp_path / "capture"
-    proc = subprocess.run([sys.executable, "-m", "sim.cli", "capture", "--baseline", str(recordings[0]),
+    proc = subprocess.run([sys.executable, "-m", "fibersheet", "capture", "--baseline", str(recordings[0]),
                            "--inflated", str(recordings[1]), "--design", str(design), "--out", str(out)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -134,12 +134,12 @@ def test_cli_without_the_sdk_says_so(tmp_path):
     """Block the pyrealsense2 import in a subprocess, as on a machine without the hardware extra."""
     design = tmp_path / "d.json"
     design.write_text(json.dumps(hand_saddle().to_dict()))
-    code = ("import sys; sys.modules['pyrealsense2'] = None; from sim.cli import main; "
+    code = ("import sys; sys.modules['pyrealsense2'] = None; from fibersheet.cli import main; "
             f"sys.exit(main(['capture', '--live', '--design', {str(design)!r}, '--out', {str(tmp_path / 'o')!r}]))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2
     assert "RealSense SDK is not installed" in proc.stderr and "Traceback" not in proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "sim.cli", "capture", "--baseline", str(tmp_path / "no.bag"),
+    proc = subprocess.run([sys.executable, "-m", "fibersheet", "capture", "--baseline", str(tmp_path / "no.bag"),
                            "--inflated", str(tmp_path / "no.bag"), "--design", str(design), "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "no such recording" in proc.stderr and "Traceback" not in proc.stderr

@@ -95,7 +95,7 @@ def test_afpo_extra_objectives_and_front(known_target):
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, timeout=900)
+    return subprocess.run([sys.executable, "-m", "fibersheet", *args], capture_output=True, text=True, timeout=900)
 
 
 def test_ppo_trains_through_the_cli_and_design_loads_it(tmp_path):

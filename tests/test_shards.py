@@ -78,6 +78,6 @@ def test_cli_names_an_unknown_device(tmp_path):
 
     design = tmp_path / "d.json"
     design.write_text('{"top": [[0, 6, 12, 6]], "bottom": []}')
-    proc = subprocess.run([sys.executable, "-m", "sim.cli", "simulate", str(design), "--diameter", "13",
+    proc = subprocess.run([sys.executable, "-m", "fibersheet", "simulate", str(design), "--diameter", "13",
                            "--device", "tpu:0"], capture_output=True, text=True, timeout=300)
     assert proc.returncode != 0 and "unknown device 'tpu:0'" in proc.stderr and "Traceback" not in proc.stderr

@@ -10,7 +10,7 @@ import numpy as np
 
 
 def _device(name: str) -> str:
-    from .devices import resolve_devices
+    from sim.devices import resolve_devices
 
     try:
         resolve_devices(name)
@@ -26,10 +26,10 @@ DEVICE_HELP = ("cpu (a thread per core), cuda, cuda:N, a list such as cuda:0,cud
 def cmd_simulate(args) -> int:
     from tqdm import tqdm
 
-    from .fibers import load_designs
-    from .plot import save_heights
-    from .simulate import simulate
-    from .spec import RelaxConfig, SheetSpec
+    from sim.fibers import load_designs
+    from sim.plot import save_heights
+    from sim.simulate import simulate
+    from sim.spec import RelaxConfig, SheetSpec
 
     spec = SheetSpec(diameter_voxels=args.diameter)
     designs = load_designs(args.design, spec.diameter_voxels)
@@ -68,23 +68,8 @@ QUICK = dict(diameter=25, population=10, generations=10, trials=1)
 PAPER = dict(diameter=50, population=20, generations=120, trials=3)
 
 
-def make_method(name: str, **settings):
-    """An optimizer by name, from the shared settings (fibers_per_face, population, generations, trials, seed)."""
-    from optim.afpo import AFPO, AFPOConfig
-    from optim.cmaes import CMAES, CMAConfig
-    from optim.ga import GA, GAConfig
-
-    objectives = tuple(settings.pop("objectives", ()) or ())
-    if name == "ga":
-        return GA(GAConfig(**settings))
-    if name == "cmaes":
-        return CMAES(CMAConfig(**settings))
-    if name == "afpo":
-        return AFPO(AFPOConfig(objectives=objectives, **settings))
-    raise ValueError(f"unknown method {name!r}; choose from ga, cmaes, afpo (ppo: fibersheet train)")
-
-
 def cmd_evolve(args) -> int:
+    from optim.methods import make_method
     from optim.run import evolve
     from sim.spec import RelaxConfig, SheetSpec
 
@@ -123,7 +108,7 @@ def cmd_report(args) -> int:
 def cmd_capture(args) -> int:
     from hardware.capture import CameraError
     from hardware.pipeline import run_capture
-    from .spec import SheetSpec
+    from sim.spec import SheetSpec
 
     try:
         report = run_capture(args.out, args.design, args.baseline, args.inflated, live=args.live, trial=args.trial,
@@ -139,8 +124,8 @@ def cmd_capture(args) -> int:
 
 def cmd_template(args) -> int:
     from hardware.template import write_pdf, write_svg
-    from .fibers import load_designs
-    from .spec import SheetSpec
+    from sim.fibers import load_designs
+    from sim.spec import SheetSpec
 
     spec = SheetSpec(diameter_voxels=args.diameter)
     designs = load_designs(args.design, spec.diameter_voxels)
@@ -158,7 +143,7 @@ def cmd_template(args) -> int:
 
 def cmd_train(args) -> int:
     from optim.rl import train
-    from .spec import RelaxConfig, SheetSpec
+    from sim.spec import RelaxConfig, SheetSpec
 
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
     summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k,
@@ -185,7 +170,7 @@ def cmd_design(args) -> int:
 
 def cmd_compare(args) -> int:
     from optim.compare import compare
-    from .spec import RelaxConfig, SheetSpec
+    from sim.spec import RelaxConfig, SheetSpec
 
     budget = args.budget if args.budget is not None else (40 if args.quick else 2400)
     seeds = args.seeds if args.seeds is not None else (2 if args.quick else 3)
@@ -292,7 +277,3 @@ def main(argv=None) -> int:
     except ValueError as exc:  # every bad setting or input (DesignError, TargetError, RunError, ...): no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
