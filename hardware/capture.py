@@ -66,12 +66,18 @@ def load_npz(path) -> Capture:
     return Capture(depth.astype(np.float32), color.astype(np.uint8), Intrinsics(int(w), int(h), fx, fy, ppx, ppy))
 
 
-def _rs():
+def load_sdk():
+    """The pyrealsense2 module, or a CameraError that says why it is missing and how to get it."""
     try:
         import pyrealsense2 as rs
-    except ImportError as exc:
-        raise CameraError("the RealSense SDK is not installed: pip install 'fibersheet[hardware]' "
-                          f"(and the system library libusb-1.0) [{exc}]") from None
+    except ModuleNotFoundError as exc:
+        if exc.name != "pyrealsense2":
+            raise CameraError(f"the RealSense SDK (pyrealsense2) cannot load: {exc}") from None
+        raise CameraError("the RealSense SDK is not installed: pip install 'fibersheet[hardware]'") from None
+    except (ImportError, OSError) as exc:
+        # Installed, but its compiled library needs the system's libusb, which pip cannot install.
+        raise CameraError(f"the RealSense SDK (pyrealsense2) is installed but cannot load ({exc}); it needs the "
+                          "system's libusb: apt-get install libusb-1.0-0") from None
     return rs
 
 
@@ -105,10 +111,10 @@ def _average(rs, pipeline, frames: int, timeout_ms: int, align) -> Capture:
 
 def read_recording(path, frames: int = 5, timeout_ms: int = 3000) -> Capture:
     """Play a recorded file (.bag, or .db3 as SDK 2.59+ records) back, not in real time, and average frames."""
-    rs = _rs()
     path = Path(path)
     if not path.exists():
         raise CameraError(f"{path}: no such recording")
+    rs = load_sdk()
     pipeline, config = rs.pipeline(), rs.config()
     try:
         config.enable_device_from_file(str(path), repeat_playback=False)  # its streams are what was recorded
@@ -124,7 +130,7 @@ def read_recording(path, frames: int = 5, timeout_ms: int = 3000) -> Capture:
 
 def capture_live(frames: int = 10, timeout_ms: int = 5000) -> Capture:
     """Stream from an attached D415 at its usual 1280x720 @ 30 fps depth and colour, aligned to colour."""
-    rs = _rs()
+    rs = load_sdk()
     if len(rs.context().query_devices()) == 0:
         raise CameraError("no RealSense camera is connected (check the USB 3 cable), or use a recording")
     pipeline, config = rs.pipeline(), rs.config()

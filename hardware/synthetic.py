@@ -15,7 +15,7 @@ from scipy.interpolate import RegularGridInterpolator
 
 from sim.grid import marker_centres_m
 
-from .capture import Capture, Intrinsics
+from .capture import Capture, Intrinsics, load_sdk
 
 D415_COLOR = Intrinsics(width=1280, height=720, fx=920.0, fy=920.0, ppx=640.0, ppy=360.0)
 SHEET_RGB = (225, 175, 150)
@@ -84,8 +84,7 @@ def render(top_heights_m: np.ndarray, voxel_size_m: float, *, intrinsics: Intrin
 
 def record(path, frames: list[Capture]) -> Path:
     """Write frames through pyrealsense2's software_device into a recording (SDK 2.59+ writes .db3)."""
-    import pyrealsense2 as rs
-
+    rs = load_sdk()
     path = Path(path)
     intr = frames[0].intrinsics
     ri = rs.intrinsics()

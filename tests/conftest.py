@@ -4,6 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hardware.capture import CameraError, load_sdk
 from sim import SheetSpec, hand_saddle, simulate
 from sim.fibers import FiberPattern
 
@@ -46,3 +47,27 @@ def small_batch():
 def full_saddle():
     """The paper's full 50-voxel sheet with the hand design."""
     return simulate(hand_saddle(50))
+
+
+def pytest_collection_modifyitems(config, items):
+    """Without a working RealSense SDK (no hardware extra, or no libusb on the system) the tests that need it
+    are skipped, all under one reason that says how to fix it. CI installs libusb: there nothing is skipped,
+    and the ``rs`` fixture fails instead."""
+    needs_sdk = [item for item in items if "rs" in getattr(item, "fixturenames", ())]
+    if not needs_sdk or os.environ.get("CI"):
+        return
+    try:
+        load_sdk()
+    except CameraError as exc:
+        # A skip marker (not a skip inside the fixture) lets pytest fold these into one summary line.
+        for item in needs_sdk:
+            item.add_marker(pytest.mark.skip(reason=str(exc)))
+
+
+@pytest.fixture(scope="session")
+def rs():
+    """The pyrealsense2 module, for the tests that drive the real SDK."""
+    try:
+        return load_sdk()
+    except CameraError as exc:
+        pytest.fail(f"CI must run every hardware test: {exc}")

@@ -1,7 +1,11 @@
 """Capture through the real RealSense SDK (software_device -> recording -> playback), markers, transfer
-error, and the fabrication template. No camera is attached: frames are rendered from a simulated sheet."""
+error, and the fabrication template. No camera is attached: frames are rendered from a simulated sheet.
+
+Only the tests that take the ``rs`` fixture (tests/conftest.py) need the SDK; the rest (markers,
+registration, the .npz path, the transfer error, the template) run without it."""
 
 import json
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -9,15 +13,13 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from hardware.capture import Capture, CameraError, load_capture, read_recording
+from hardware.capture import CameraError, Capture, load_capture, read_recording
 from hardware.markers import find_markers
 from hardware.register import MarkerError, measure_heights
 from hardware.synthetic import record, render
 from sim import SheetSpec, hand_saddle
 from sim.metrics import marker_heights
 from sim.targets import saddle
-
-rs = pytest.importorskip("pyrealsense2", reason="the RealSense SDK (hardware extra) is not installed")
 
 SPEC = SheetSpec()
 POSE = dict(tilt_deg=(9.0, -6.0), yaw_deg=25.0)  # a camera that looks at the sheet at an angle
@@ -31,7 +33,7 @@ def sheet():
 
 
 @pytest.fixture(scope="module")
-def recordings(tmp_path_factory, sheet):
+def recordings(rs, tmp_path_factory, sheet):
     folder = tmp_path_factory.mktemp("rec")
     rng = np.random.default_rng(7)
     flat = np.where(np.isfinite(sheet), 0.0, np.nan)
@@ -113,16 +115,19 @@ def test_implausible_blobs_are_dropped(sheet):
     assert len(blobs) == 20
 
 
-def test_bad_recordings_and_no_camera_are_clear_errors(tmp_path):
-    corrupt = tmp_path / "corrupt.bag"
-    corrupt.write_bytes(b"\x00" * 4096)
-    with pytest.raises(CameraError, match="cannot play this recording"):
-        read_recording(corrupt)
+def test_bad_captures_are_clear_errors(tmp_path):
     with pytest.raises(CameraError, match="no such recording"):
         read_recording(tmp_path / "missing.bag")
     with pytest.raises(CameraError, match="not a capture .npz"):
         (tmp_path / "x.npz").write_bytes(b"junk")
         load_capture(tmp_path / "x.npz")
+
+
+def test_bad_recordings_and_no_camera_are_clear_errors(rs, tmp_path):
+    corrupt = tmp_path / "corrupt.bag"
+    corrupt.write_bytes(b"\x00" * 4096)
+    with pytest.raises(CameraError, match="cannot play this recording"):
+        read_recording(corrupt)
     from hardware.capture import capture_live
 
     if len(rs.context().query_devices()) == 0:
@@ -143,6 +148,22 @@ def test_cli_without_the_sdk_says_so(tmp_path):
                            "--inflated", str(tmp_path / "no.bag"), "--design", str(design), "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "no such recording" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_cli_with_an_sdk_that_cannot_load_says_how_to_fix_it(tmp_path):
+    """A pyrealsense2 that fails as it does without the system's libusb, shadowing the real one."""
+    fake = tmp_path / "fake" / "pyrealsense2"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text(
+        'raise ImportError("libusb-1.0.so.0: cannot open shared object file: No such file or directory")\n')
+    design = tmp_path / "d.json"
+    design.write_text(json.dumps(hand_saddle().to_dict()))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(fake.parent), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-m", "fibersheet", "capture", "--live", "--design", str(design),
+                           "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "installed but cannot load" in proc.stderr and "libusb-1.0.so.0" in proc.stderr
+    assert "apt-get install libusb-1.0-0" in proc.stderr
 
 
 def test_template_svg_is_1_to_1(tmp_path):
