@@ -9,6 +9,7 @@ from gymnasium import spaces
 from sim import FiberPattern, RelaxConfig, SheetSpec, simulate
 from sim.grid import disc_mask
 from sim.metrics import simulation_error
+from sim.spec import as_spec
 from sim.targets import TargetError, load_target, validate
 
 from .targets import TargetDistribution
@@ -63,15 +64,17 @@ class FiberSheetEnv(gym.Env):
     ``target``: ``"saddle"``, ``"monkey_saddle"``, a path to an (n, n) ``.npy``, an (n, n) array in metres,
     ``"distribution"`` or a ``TargetDistribution`` (a new target at every reset).
     ``fibers_per_face`` (5), ``action_type`` (``"box"`` or ``"discrete"``), ``reward`` (``"final"`` or
-    ``"delta"``), ``diameter`` (50 voxels), ``height_scale_m`` (0.025), ``device`` (``"cpu"``/``"cuda"``),
-    ``relax`` (a ``RelaxConfig``), ``render_mode`` (``None`` or ``"rgb_array"``).
+    ``"delta"``), ``spec`` (the sheet: a ``SheetSpec``, a dict of its fields or the path of a JSON file of
+    them; default the paper's), ``diameter`` (a shortcut for the spec's ``diameter_voxels``, 50 by default),
+    ``height_scale_m`` (0.025), ``device`` (``"cpu"``/``"cuda"``), ``relax`` (a ``RelaxConfig``),
+    ``render_mode`` (``None`` or ``"rgb_array"``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
     def __init__(self, target="saddle", fibers_per_face: int = 5, action_type: str = "box", reward: str = "final",
-                 diameter: int = 50, height_scale_m: float = 0.025, device: str = "cpu",
-                 relax: RelaxConfig | None = None, render_mode: str | None = None):
+                 diameter: int | None = None, height_scale_m: float = 0.025, device: str = "cpu",
+                 relax: RelaxConfig | None = None, render_mode: str | None = None, spec=None):
         if not isinstance(fibers_per_face, int) or fibers_per_face < 1:
             raise ValueError(f"fibers_per_face must be a positive integer, got {fibers_per_face!r}")
         if action_type not in ("box", "discrete"):
@@ -82,16 +85,17 @@ class FiberSheetEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not height_scale_m > 0:
             raise ValueError(f"height_scale_m must be positive, got {height_scale_m!r}")
-        self.spec_sheet = SheetSpec(diameter_voxels=diameter)
+        # Not ``self.spec``: gymnasium.Env keeps its registration (EnvSpec) there.
+        self.spec_sheet = as_spec(spec, diameter)
         self.relax = relax or RelaxConfig()
         self.k = fibers_per_face
-        self.n = diameter
+        self.n = n = self.spec_sheet.diameter_voxels
         self.device = device
         self.reward_mode = reward
         self.action_type = action_type
         self.height_scale_m = height_scale_m
         self.render_mode = render_mode
-        self._mask = disc_mask(diameter)
+        self._mask = disc_mask(n)
 
         if isinstance(target, TargetDistribution):
             self.distribution, self.fixed_target = target, None
@@ -107,7 +111,6 @@ class FiberSheetEnv(gym.Env):
                 # Named targets are defined with the default relaxation, whatever ``relax`` the designs use.
                 self.fixed_target = load_target(target, self.spec_sheet, RelaxConfig(), device)
 
-        n = diameter
         if action_type == "box":
             self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         else:

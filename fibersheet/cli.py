@@ -23,15 +23,38 @@ DEVICE_HELP = ("cpu (a thread per core), cuda, cuda:N, a list such as cuda:0,cud
                "a batch is split over the devices (default cpu)")
 
 
+def add_sheet_options(parser, default_diameter: int | str):
+    parser.add_argument("--spec", type=Path,
+                        help="the sheet as JSON: SheetSpec's fields (voxel_size_m, passive_modulus_pa, active_growth, "
+                             "...); fields left out keep their defaults")
+    parser.add_argument("--diameter", type=int,
+                        help=f"voxels across the disc (default {default_diameter}); a shortcut for diameter_voxels")
+
+
+def sheet_spec(args, default_diameter: int):
+    """The sheet from --spec and --diameter. The command's diameter (--diameter, or its default) fills in for a
+    spec file that does not set one, so --quick stays small; a file and a --diameter that disagree are an error."""
+    from sim.spec import SheetSpec, load_spec
+
+    diameter = default_diameter if args.diameter is None else args.diameter
+    if args.spec is None:
+        return SheetSpec(diameter_voxels=diameter)
+    spec = load_spec(args.spec, defaults={"diameter_voxels": diameter})
+    if args.diameter is not None and spec.diameter_voxels != args.diameter:
+        raise ValueError(f"--diameter {args.diameter} disagrees with diameter_voxels {spec.diameter_voxels} in "
+                         f"{args.spec}; give only one of them")
+    return spec
+
+
 def cmd_simulate(args) -> int:
     from tqdm import tqdm
 
     from sim.fibers import load_designs
     from sim.plot import save_heights
     from sim.simulate import simulate
-    from sim.spec import RelaxConfig, SheetSpec
+    from sim.spec import RelaxConfig
 
-    spec = SheetSpec(diameter_voxels=args.diameter)
+    spec = sheet_spec(args, 50)
     designs = load_designs(args.design, spec.diameter_voxels)
     config = RelaxConfig(max_steps=args.max_steps)
     device = _device(args.device)
@@ -71,7 +94,7 @@ PAPER = dict(diameter=50, population=20, generations=120, trials=3)
 def cmd_evolve(args) -> int:
     from optim.methods import make_method
     from optim.run import evolve
-    from sim.spec import RelaxConfig, SheetSpec
+    from sim.spec import RelaxConfig
 
     preset = QUICK if args.quick else PAPER
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
@@ -82,7 +105,7 @@ def cmd_evolve(args) -> int:
     method = make_method(args.method, fibers_per_face=k, population=pick("population"),
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
                          objectives=objectives)
-    spec = SheetSpec(diameter_voxels=pick("diameter"))
+    spec = sheet_spec(args, preset["diameter"])
     summary = evolve(args.out, args.target, method, spec, RelaxConfig(max_steps=args.max_steps),
                      _device(args.device), resume=args.resume, budget=args.budget)
     print(f"best design: trial {summary['best_trial']}, simulation error {summary['best_error']:.2%} "
@@ -108,11 +131,11 @@ def cmd_report(args) -> int:
 def cmd_capture(args) -> int:
     from hardware.capture import CameraError
     from hardware.pipeline import run_capture
-    from sim.spec import SheetSpec
 
+    spec = sheet_spec(args, 50)
     try:
         report = run_capture(args.out, args.design, args.baseline, args.inflated, live=args.live, trial=args.trial,
-                             spec=SheetSpec(diameter_voxels=args.diameter), device=_device(args.device))
+                             spec=spec, device=_device(args.device))
     except CameraError as exc:  # a RuntimeError; bad designs and markers are ValueErrors, reported by main()
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -125,9 +148,8 @@ def cmd_capture(args) -> int:
 def cmd_template(args) -> int:
     from hardware.template import write_pdf, write_svg
     from sim.fibers import load_designs
-    from sim.spec import SheetSpec
 
-    spec = SheetSpec(diameter_voxels=args.diameter)
+    spec = sheet_spec(args, 50)
     designs = load_designs(args.design, spec.diameter_voxels)
     if not 0 <= args.index < len(designs):
         print(f"error: {args.design} holds {len(designs)} design(s); there is no design {args.index}", file=sys.stderr)
@@ -143,11 +165,11 @@ def cmd_template(args) -> int:
 
 def cmd_train(args) -> int:
     from optim.rl import train
-    from sim.spec import RelaxConfig, SheetSpec
+    from sim.spec import RelaxConfig
 
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
     summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k,
-                    algo=args.algo, spec=SheetSpec(diameter_voxels=args.diameter), relax=RelaxConfig(),
+                    algo=args.algo, spec=sheet_spec(args, 50), relax=RelaxConfig(),
                     device=_device(args.device), num_envs=args.envs, resume=args.resume)
     print(f"best design seen in training: {summary['best_error']:.2%} after {summary['evaluations']} simulated sheets")
     print(f"policies and TensorBoard logs in {args.out}/ (model_seed*.zip, tb/)")
@@ -170,14 +192,13 @@ def cmd_design(args) -> int:
 
 def cmd_compare(args) -> int:
     from optim.compare import compare
-    from sim.spec import RelaxConfig, SheetSpec
+    from sim.spec import RelaxConfig
 
     budget = args.budget if args.budget is not None else (40 if args.quick else 2400)
     seeds = args.seeds if args.seeds is not None else (2 if args.quick else 3)
-    diameter = args.diameter if args.diameter is not None else (15 if args.quick else 50)
     population = 10 if args.quick else 20
     rows = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
-                   SheetSpec(diameter_voxels=diameter), RelaxConfig(), _device(args.device))
+                   sheet_spec(args, 15 if args.quick else 50), RelaxConfig(), _device(args.device))
     print((args.out / "compare.md").read_text())
     return 0 if rows else 1
 
@@ -190,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help=DEVICE_HELP)
     p.add_argument("--out", type=Path, help="write heights and flags to this .npz")
     p.add_argument("--png", type=Path, help="write a picture of each sheet's heights with its fibers")
-    p.add_argument("--diameter", type=int, default=50, help="voxels across the disc (default 50)")
+    add_sheet_options(p, 50)
     p.add_argument("--max-steps", type=int, default=30_000, help="step cap per sheet (default 30000)")
     p.set_defaults(func=cmd_simulate)
 
@@ -204,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--generations", type=int, help="generations, the initial one included (default 120)")
     e.add_argument("--trials", type=int, help="independent trials run side by side (default 3)")
     e.add_argument("--seed", type=int, default=0, help="seed of every trial's random stream (default 0)")
-    e.add_argument("--diameter", type=int, help="voxels across the disc (default 50)")
+    add_sheet_options(e, "50, --quick 25")
     e.add_argument("--device", default="cpu", help=DEVICE_HELP)
     e.add_argument("--max-steps", type=int, default=30_000, help="simulator step cap per sheet")
     e.add_argument("--out", type=Path, required=True, help="run folder")
@@ -224,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--design", type=Path, required=True, help="the design's JSON (a pattern or a best.json)")
     c.add_argument("--trial", type=int, help="which design of a best.json (default: its best trial)")
     c.add_argument("--live", action="store_true", help="capture both from an attached camera instead")
-    c.add_argument("--diameter", type=int, default=50)
+    add_sheet_options(c, 50)
     c.add_argument("--device", default="cpu")
     c.add_argument("--out", type=Path, required=True)
     c.set_defaults(func=cmd_capture)
@@ -234,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", type=Path, required=True, help="the .svg to write")
     t.add_argument("--index", type=int, default=0, help="which design of the file (default 0)")
     t.add_argument("--pdf", action="store_true", help="also write a PDF beside it")
-    t.add_argument("--diameter", type=int, default=50)
+    add_sheet_options(t, 50)
     t.set_defaults(func=cmd_template)
 
     tr = sub.add_parser("train", help="train an RL policy (stable-baselines3) on FiberSheet-v0")
@@ -244,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seeds", type=int, default=1)
     tr.add_argument("--fibers-per-face", type=int)
     tr.add_argument("--envs", type=int, default=8, help="episodes simulated side by side")
-    tr.add_argument("--diameter", type=int, default=50)
+    add_sheet_options(tr, 50)
     tr.add_argument("--device", default="cpu", help="simulator device")
     tr.add_argument("--out", type=Path, required=True)
     tr.add_argument("--resume", action="store_true")
@@ -262,7 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--methods", default="ga,cmaes,afpo,ppo")
     cp.add_argument("--budget", type=int, help="simulated sheets per seed (default 2400, --quick 40)")
     cp.add_argument("--seeds", type=int, help="seeds per method (default 3, --quick 2)")
-    cp.add_argument("--diameter", type=int, help="voxels across the disc (default 50, --quick 15)")
+    add_sheet_options(cp, "50, --quick 15")
     cp.add_argument("--device", default="cpu")
     cp.add_argument("--quick", action="store_true", help="a few minutes on a CPU: 15-voxel sheet, budget 40")
     cp.add_argument("--out", type=Path, required=True)

@@ -90,7 +90,7 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
     cls = _algo(algo)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"algo": algo, "target": str(target), "fibers_per_face": fibers_per_face,
-            "diameter_voxels": spec.diameter_voxels, "budget": budget, "seeds": seeds}
+            "diameter_voxels": spec.diameter_voxels, "sheet": spec.to_dict(), "budget": budget, "seeds": seeds}
     (out / "config.json").write_text(json.dumps(meta, indent=1))
     designs, history = [], []
     steps_per_episode = 2 * fibers_per_face
@@ -100,8 +100,8 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
         state = {"trial": seed, "sheets": 0, "best_error": float("inf"), "best_design": None, "history": []}
         # All episodes run in lockstep and end together: a divisor of the budget ends exactly on it.
         n_envs = max(d for d in range(1, min(num_envs, budget) + 1) if budget % d == 0)
-        venv = SB3VecEnv.make(n_envs, target=target, fibers_per_face=fibers_per_face, diameter=spec.diameter_voxels,
-                              relax=relax, device=device)
+        venv = SB3VecEnv.make(n_envs, target=target, fibers_per_face=fibers_per_face, spec=spec, relax=relax,
+                              device=device)
         venv.seed(seed)
         if resume and model_path.exists() and state_path.exists() and json.loads(state_path.read_text())["trial"] == seed:
             state = json.loads(state_path.read_text())
@@ -157,8 +157,10 @@ def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = Rel
     from envs import FiberSheetEnv
 
     model, meta = load_policy(policy_path)
-    env = FiberSheetEnv(target=target, fibers_per_face=meta["fibers_per_face"], diameter=meta["diameter_voxels"],
-                        relax=relax, device=device)
+    # config.json's diameter_voxels decides the grid (older policies record only that); "sheet" the rest.
+    sheet = {**meta.get("sheet", {}), "diameter_voxels": meta["diameter_voxels"]}
+    env = FiberSheetEnv(target=target, fibers_per_face=meta["fibers_per_face"], spec=sheet, relax=relax,
+                        device=device)
     if model.observation_space != env.observation_space or model.action_space != env.action_space:
         raise PolicyError(f"{policy_path}: the policy was trained for another sheet or action space "
                           f"({model.observation_space} vs {env.observation_space})")

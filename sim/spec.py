@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+
+def _is_number(value) -> bool:
+    # JSON's true/false would pass for 1 and 0 as Python ints; a setting written as a string is a mistake too.
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -33,9 +40,9 @@ class SheetSpec:
             raise ValueError(f"diameter_voxels must be at least 3, got {self.diameter_voxels}")
         for name in ("voxel_size_m", "passive_modulus_pa", "active_modulus_pa", "fiber_modulus_pa", "density_kg_m3"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if not (_is_number(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        if not (math.isfinite(self.active_growth) and -0.5 < self.active_growth < 2.0):
+        if not (_is_number(self.active_growth) and math.isfinite(self.active_growth) and -0.5 < self.active_growth < 2.0):
             raise ValueError(f"active_growth must be a finite fraction in (-0.5, 2), got {self.active_growth!r}")
 
     @property
@@ -47,6 +54,67 @@ class SheetSpec:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data) -> "SheetSpec":
+        """The inverse of ``to_dict``; keys left out keep their defaults, an unknown key is an error."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a sheet spec is an object of settings such as {{\"voxel_size_m\": 0.0028}}, "
+                             f"got {type(data).__name__}")
+        known = [f.name for f in fields(cls)]
+        unknown = [key for key in data if key not in known]
+        if unknown:
+            raise ValueError(f"unknown sheet setting(s) {', '.join(map(repr, unknown))}; "
+                             f"the settings are {', '.join(known)}")
+        return cls(**data)
+
+
+def load_spec(path, defaults: dict | None = None) -> SheetSpec:
+    """A SheetSpec from a JSON file (an object of SheetSpec's fields); ``defaults`` fill the keys it leaves out.
+
+    Every problem (no such file, not JSON, an unknown key, a bad value) is a ValueError naming the file.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such sheet spec file") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the sheet spec ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file; a sheet spec is JSON") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    try:
+        if isinstance(data, dict) and defaults:
+            data = {**defaults, **data}
+        return SheetSpec.from_dict(data)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def as_spec(spec=None, diameter: int | None = None) -> SheetSpec:
+    """A SheetSpec from None (the default sheet), a SheetSpec, a dict of its fields, or the path of a JSON file.
+
+    ``diameter`` is a shortcut for ``diameter_voxels``: it fills in where a dict or file leaves that out, and
+    must agree with a spec that sets it.
+    """
+    fill = {} if diameter is None else {"diameter_voxels": diameter}
+    if spec is None:
+        sheet = SheetSpec(**fill)
+    elif isinstance(spec, SheetSpec):
+        sheet = spec
+    elif isinstance(spec, dict):
+        sheet = SheetSpec.from_dict({**fill, **spec})
+    elif isinstance(spec, (str, Path)):
+        sheet = load_spec(spec, defaults=fill)
+    else:
+        raise ValueError(f"spec must be a SheetSpec, a dict of its settings or a JSON file's path, "
+                         f"got {type(spec).__name__}")
+    if diameter is not None and sheet.diameter_voxels != diameter:
+        raise ValueError(f"diameter {diameter} disagrees with the spec's diameter_voxels {sheet.diameter_voxels}; "
+                         "give only one of them")
+    return sheet
 
 
 def batch_specs(spec, count: int) -> list[SheetSpec]:
