@@ -57,7 +57,8 @@ def main():
     (args.out / "amortized.json").write_text(json.dumps(summary, indent=1))
     print(f"{'target':>6} {'policy error':>12} {'policy s':>9} {'GA error':>9} {'GA s':>7}")
     for r in rows:
-        print(f"{r['target']:>6} {r['policy_error']:>12.2%} {r['policy_total_s']:>9.2f} {r['ga_error']:>9.2%} {r['ga_s']:>7.1f}")
+        print(f"{r['target']:>6} {r['policy_error']:>12.2%} {r['policy_total_s']:>9.2f} "
+              f"{r['ga_error']:>9.2%} {r['ga_s']:>7.1f}")
     print(f"mean: policy {summary['policy_mean_error']:.2%}, GA {summary['ga_mean_error']:.2%}; "
           f"policy trained on {args.train_budget} sheets in {train_s:.0f} s")
 

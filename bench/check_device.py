@@ -12,7 +12,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim import hand_saddle, simulate, SheetSpec  # noqa: E402
+from sim import SheetSpec, hand_saddle, simulate  # noqa: E402
 from sim.fibers import FiberPattern  # noqa: E402
 
 
@@ -36,7 +36,8 @@ def main():
         if ref_path and ref_path.exists():
             ref = np.load(ref_path)[2]
             inside = np.isfinite(ref)
-            row["error_vs_voxelyze"] = float(np.abs(result.top[k][inside] - ref[inside]).sum() / np.abs(ref[inside]).sum())
+            difference = np.abs(result.top[k][inside] - ref[inside]).sum()
+            row["error_vs_voxelyze"] = float(difference / np.abs(ref[inside]).sum())
         rows[name] = row
     print(json.dumps(rows, indent=1))
 

@@ -40,7 +40,8 @@ def main():
     ap.add_argument("--variants", nargs="*", type=json.loads)
     ap.add_argument("--pick", help="comma-separated indices: time only these of the batch's designs "
                          "(put 0, the hand saddle, first: the saddle-scale column divides by the first sheet)")
-    ap.add_argument("--reference", type=json.loads, default={"tolerance": 1e-7, "motion_weight": 1.0, "settle_steps": 50},
+    ap.add_argument("--reference", type=json.loads,
+                    default={"tolerance": 1e-7, "motion_weight": 1.0, "settle_steps": 50},
                     help="RelaxConfig overrides of the equilibrium run (JSON)")
     ap.add_argument("--reference-steps", type=int, default=30_000)
     ap.add_argument("--out", type=Path)

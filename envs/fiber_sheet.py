@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import numpy as np
 import gymnasium as gym
+import numpy as np
 from gymnasium import spaces
 
 from sim import FiberPattern, RelaxConfig, SheetSpec, simulate
@@ -37,7 +37,7 @@ class FiberSheetEnv(gym.Env):
 
     | key | shape | dtype | range | meaning |
     |---|---|---|---|---|
-    | ``target`` | (n*n,) | float32 | [-10, 10] | target heights / ``height_scale_m`` (0.025 m by default), 0 outside the disc, saturating at +-10 |
+    | ``target`` | (n*n,) | float32 | [-10, 10] | target heights / ``height_scale_m``, clipped to +-10; 0 off the disc |
     | ``top`` | (n*n,) | float32 | {0, 1} | voxels of the top face under a fiber placed so far |
     | ``bottom`` | (n*n,) | float32 | {0, 1} | the same for the bottom face |
     | ``remaining`` | () | int64 | 0..2k | fibers still to place (``Discrete(2k + 1)``) |

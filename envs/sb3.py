@@ -17,7 +17,7 @@ class SB3VecEnv(VecEnv):
         self._actions = None
 
     @classmethod
-    def make(cls, num_envs: int, **kwargs) -> "SB3VecEnv":
+    def make(cls, num_envs: int, **kwargs) -> SB3VecEnv:
         return cls(FiberSheetVectorEnv(num_envs=num_envs, **kwargs))
 
     def reset(self):

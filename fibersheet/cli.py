@@ -204,7 +204,8 @@ def cmd_compare(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fibersheet", description="Inverse design of fiber-constrained pneumatic sheets.")
+    parser = argparse.ArgumentParser(prog="fibersheet",
+                                     description="Inverse design of fiber-constrained pneumatic sheets.")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("simulate", help="inflate one design or a batch of them and report the settled shapes")
     p.add_argument("design", type=Path, help="DESIGN.json: one pattern {top, bottom} or a list of them")
@@ -231,7 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", type=Path, required=True, help="run folder")
     e.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     e.add_argument("--quick", action="store_true",
-                   help="small budget (25-voxel sheet, population 10, 10 generations, 1 trial): about a minute on a CPU")
+                   help="small budget (25-voxel sheet, population 10, 10 generations, 1 trial): "
+                        "about a minute on a CPU")
     e.set_defaults(func=cmd_evolve)
 
     r = sub.add_parser("report", help="the paper's Tables I-III for finished run folders")

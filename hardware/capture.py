@@ -35,7 +35,7 @@ class Intrinsics:
         return np.stack([(u - self.ppx) / self.fx * depth_m, (v - self.ppy) / self.fy * depth_m, depth_m], axis=-1)
 
     @classmethod
-    def from_rs(cls, intr) -> "Intrinsics":
+    def from_rs(cls, intr) -> Intrinsics:
         return cls(int(intr.width), int(intr.height), float(intr.fx), float(intr.fy), float(intr.ppx), float(intr.ppy))
 
 

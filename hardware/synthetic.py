@@ -112,7 +112,8 @@ def record(path, frames: list[Capture]) -> Path:
         sensor.start(sync)
     for k, cap in enumerate(frames):
         z16 = np.round(cap.depth_m * 1000.0).astype(np.uint16)
-        for sensor, profile, pixels, bpp in ((sensors[0], profiles[0], z16, 2), (sensors[1], profiles[1], cap.color, 3)):
+        streams = ((sensors[0], profiles[0], z16, 2), (sensors[1], profiles[1], cap.color, 3))
+        for sensor, profile, pixels, bpp in streams:
             f = rs.software_video_frame()
             f.pixels, f.stride, f.bpp = np.ascontiguousarray(pixels), intr.width * bpp, bpp
             f.timestamp, f.domain, f.frame_number = k * 33.3, rs.timestamp_domain.hardware_clock, k

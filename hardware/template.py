@@ -87,8 +87,10 @@ def write_svg(path, pattern: FiberPattern, spec: SheetSpec = SheetSpec()) -> lis
         el.append(f'<text x="{cx:.2f}" y="{MARGIN_MM:.2f}" font-size="5" text-anchor="middle">{title}</text>')
         el.append(f'<circle class="disc" data-face="{face}" cx="{cx:.3f}" cy="{cy:.3f}" r="{radius:.3f}" '
                   'fill="none" stroke="#888" stroke-width="0.3"/>')
-        el.append(f'<line x1="{cx - 3:.2f}" y1="{cy:.2f}" x2="{cx + 3:.2f}" y2="{cy:.2f}" stroke="#888" stroke-width="0.2"/>')
-        el.append(f'<line x1="{cx:.2f}" y1="{cy - 3:.2f}" x2="{cx:.2f}" y2="{cy + 3:.2f}" stroke="#888" stroke-width="0.2"/>')
+        el.append(f'<line x1="{cx - 3:.2f}" y1="{cy:.2f}" x2="{cx + 3:.2f}" y2="{cy:.2f}" '
+                  'stroke="#888" stroke-width="0.2"/>')
+        el.append(f'<line x1="{cx:.2f}" y1="{cy - 3:.2f}" x2="{cx:.2f}" y2="{cy + 3:.2f}" '
+                  'stroke="#888" stroke-width="0.2"/>')
     cx, cy = centres["top"]
     for j, (mx, my) in enumerate(marker_centres_m(spec.diameter_voxels, spec.voxel_size_m) * 1e3):
         el.append(f'<circle class="marker" data-marker="{j}" cx="{cx + mx:.3f}" cy="{cy - my:.3f}" r="2" '

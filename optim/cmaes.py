@@ -84,7 +84,8 @@ class CMAES:
             k = int(np.argmin(errors[t]))
             # Only a new genome can beat the best so far, so a repeat's top (NaN here) is never taken.
             if errors[t, k] < state.best_errors[t]:
-                state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[t, k], genomes[t][k], tops[t, k]
+                state.best_errors[t], state.best_genomes[t] = errors[t, k], genomes[t][k]
+                state.best_tops[t] = tops[t, k]
         state.generation += 1
         state.evaluations += new
         record_history(state.history, state.generation, state.best_errors, errors, state.evaluations)

@@ -114,7 +114,8 @@ def plot_target(path, name, method_curves, budget):
 def markdown(rows, budget, seeds, spec) -> str:
     lines = ["# Optimizer comparison", "",
              f"Budget {budget} simulated sheets per seed, {seeds} seed(s), {spec.diameter_voxels}-voxel sheet.", "",
-             "| target | method | mean error | best | std | sheets (all seeds) | wall s |", "|---|---|---|---|---|---|---|"]
+             "| target | method | mean error | best | std | sheets (all seeds) | wall s |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['target']} | {r['method']} | {r['mean_error']:.2%} | {r['best_error']:.2%} | "
                      f"{r['std_error']:.2%} | {r['evaluations']} | {r['wall_s']:.1f} |")

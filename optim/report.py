@@ -11,8 +11,8 @@ import numpy as np
 from sim import FiberPattern
 from sim.metrics import hausdorff_distance
 
-from .ga import random_genomes
 from .evaluate import genome_to_pattern
+from .ga import random_genomes
 
 PAPER = {
     "saddle": {"mean": 0.0312, "best": 0.0279, "hausdorff": 8.23, "per_design": [0.0337, 0.0279, 0.0319]},

@@ -103,7 +103,8 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
         venv = SB3VecEnv.make(n_envs, target=target, fibers_per_face=fibers_per_face, spec=spec, relax=relax,
                               device=device)
         venv.seed(seed)
-        if resume and model_path.exists() and state_path.exists() and json.loads(state_path.read_text())["trial"] == seed:
+        if (resume and model_path.exists() and state_path.exists()
+                and json.loads(state_path.read_text())["trial"] == seed):
             state = json.loads(state_path.read_text())
             model = cls.load(model_path, env=venv, device="cpu")
         elif resume and (out / f"model_seed{seed}.done").exists():

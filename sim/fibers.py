@@ -90,7 +90,7 @@ class FiberPattern:
     bottom: tuple[Fiber, ...] = ()
 
     @classmethod
-    def from_dict(cls, data, n: int = 50, name: str = "design") -> "FiberPattern":
+    def from_dict(cls, data, n: int = 50, name: str = "design") -> FiberPattern:
         """Validate a JSON-like dict; every error names the face and fiber number."""
         if isinstance(data, FiberPattern):
             data = data.to_dict()
@@ -110,7 +110,7 @@ class FiberPattern:
         return cls(**faces)
 
     @classmethod
-    def from_array(cls, top, bottom, n: int = 50) -> "FiberPattern":
+    def from_array(cls, top, bottom, n: int = 50) -> FiberPattern:
         return cls.from_dict({"top": np.asarray(top).tolist(), "bottom": np.asarray(bottom).tolist()}, n)
 
     def to_dict(self) -> dict:
@@ -123,12 +123,12 @@ class FiberPattern:
             out |= fiber_mask(fiber, n)
         return out
 
-    def mirrored_x(self, n: int = 50) -> "FiberPattern":
+    def mirrored_x(self, n: int = 50) -> FiberPattern:
         """The pattern reflected across the plane x = c (i -> n - 1 - i)."""
         flip = lambda f: (n - 1 - f[0], f[1], n - 1 - f[2], f[3])  # noqa: E731
         return FiberPattern(tuple(map(flip, self.top)), tuple(map(flip, self.bottom)))
 
-    def swapped(self) -> "FiberPattern":
+    def swapped(self) -> FiberPattern:
         """Top fibers moved to the bottom face and bottom fibers to the top."""
         return FiberPattern(self.bottom, self.top)
 

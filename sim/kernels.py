@@ -179,8 +179,9 @@ def _voxel_loads_kernel(blocks: bool):
         reduces, in a fixed tree, power = F.v + M.w, kinetic = m v^2 + J w^2, drive = F^2/m + M^2/J and the
         residual = the largest |F|/(m L) or |M|/J (with the stiffness-scaled masses, the step each voxel would
         take alone) or, scaled by motion_weight, |v|/L or |w| (how far it moves in unit time), into
-        sums[b, block]; fire_control adds the blocks up in order. On the CPU each voxel writes its own entry instead: Warp's CPU tiles are one thread wide, and their one shared arena would keep two
-        threads from stepping two shards at once.
+        sums[b, block]; fire_control adds the blocks up in order. On the CPU each voxel writes its own entry
+        instead: Warp's CPU tiles are one thread wide, and their one shared arena would keep two threads from
+        stepping two shards at once.
         """
         b, v = wp.tid()
         if done[b] != 0:  # the same for a whole block: blocks never straddle two sheets

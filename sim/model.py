@@ -60,7 +60,7 @@ class SheetModel:
         return len(self.patterns)
 
     @classmethod
-    def build(cls, patterns, specs=None, device: str = "cpu") -> "SheetModel":
+    def build(cls, patterns, specs=None, device: str = "cpu") -> SheetModel:
         """Build the model for ``patterns`` (one FiberPattern/dict/name or a list), one spec or one per sheet."""
         patterns = design_list(patterns)
         specs = batch_specs(specs, len(patterns))

@@ -36,7 +36,7 @@ class SheetState:
     omega: wp.array  # vec3 (B, V), world axes
 
     @classmethod
-    def rest(cls, batch: int, voxels: int, device: str) -> "SheetState":
+    def rest(cls, batch: int, voxels: int, device: str) -> SheetState:
         q = np.zeros((batch, voxels, 4), dtype=np.float32)
         q[..., 3] = 1.0
         return cls(
@@ -105,8 +105,8 @@ class Relaxer:
             self.sums, self.overstrained, c.ramp_steps, c.max_steps, c.tolerance, c.settle_steps, c.dt_max, c.dt_min,
             c.fire_alpha_start, c.fire_alpha_decay, c.fire_dt_grow, c.fire_dt_shrink, c.fire_delay_steps,
             int(c.method == "fire")], outputs=[
-            self.dt, self.alpha, self.positive_steps, self.calm_steps, self.mix, self.quench, self.steps, self.actuation,
-            self.residual, self.done, self.converged, self.diverged], record_cmd=True)
+            self.dt, self.alpha, self.positive_steps, self.calm_steps, self.mix, self.quench, self.steps,
+            self.actuation, self.residual, self.done, self.converged, self.diverged], record_cmd=True)
         damping = c.damping if c.method == "damped" else 0.0
         backtrack = c.fire_backtrack if c.method == "fire" else 0.0
         move = wp.launch(kernels.integrate, dim=(B, V), device=dev, inputs=[

@@ -42,21 +42,22 @@ class SheetSpec:
             value = getattr(self, name)
             if not (_is_number(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        if not (_is_number(self.active_growth) and math.isfinite(self.active_growth) and -0.5 < self.active_growth < 2.0):
+        growth = self.active_growth
+        if not (_is_number(growth) and math.isfinite(growth) and -0.5 < growth < 2.0):
             raise ValueError(f"active_growth must be a finite fraction in (-0.5, 2), got {self.active_growth!r}")
 
     @property
     def grid_shape(self) -> tuple[int, int]:
         return (self.diameter_voxels, self.diameter_voxels)
 
-    def same_grid(self, other: "SheetSpec") -> bool:
+    def same_grid(self, other: SheetSpec) -> bool:
         return self.diameter_voxels == other.diameter_voxels and self.voxel_size_m == other.voxel_size_m
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data) -> "SheetSpec":
+    def from_dict(cls, data) -> SheetSpec:
         """The inverse of ``to_dict``; keys left out keep their defaults, an unknown key is an error."""
         if not isinstance(data, dict):
             raise ValueError(f"a sheet spec is an object of settings such as {{\"voxel_size_m\": 0.0028}}, "
@@ -136,7 +137,8 @@ class RelaxConfig:
 
     The default relaxation is FIRE (Bitzek et al. 2006) on stiffness-scaled masses: every voxel gets the
     mass and inertia that give it the same critical time step, which is a diagonal preconditioner and
-    leaves the equilibrium unchanged. Time is therefore in scaled units (the Gershgorin bound puts the stability limit at dt = 2).
+    leaves the equilibrium unchanged. Time is therefore in scaled units (the Gershgorin bound puts the stability
+    limit at dt = 2).
 
     A sheet is settled when, after the inflation ramp, its residual has stayed under ``tolerance`` for
     ``settle_steps`` steps in a row. The residual is the largest step a voxel would take to balance its

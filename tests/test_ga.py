@@ -121,7 +121,8 @@ def test_bad_settings_are_clear_errors():
 
 
 def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "fibersheet", *args], capture_output=True, text=True, timeout=900, **kw)
+    return subprocess.run([sys.executable, "-m", "fibersheet", *args], capture_output=True, text=True, timeout=900,
+                          **kw)
 
 
 SMALL_RUN = ["evolve", "--diameter", "15", "--population", "5", "--generations", "10", "--trials", "2",

@@ -145,7 +145,8 @@ def test_cli_without_the_sdk_says_so(tmp_path):
     assert proc.returncode == 2
     assert "RealSense SDK is not installed" in proc.stderr and "Traceback" not in proc.stderr
     proc = subprocess.run([sys.executable, "-m", "fibersheet", "capture", "--baseline", str(tmp_path / "no.bag"),
-                           "--inflated", str(tmp_path / "no.bag"), "--design", str(design), "--out", str(tmp_path / "o")],
+                           "--inflated", str(tmp_path / "no.bag"), "--design", str(design),
+                           "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "no such recording" in proc.stderr and "Traceback" not in proc.stderr
 
@@ -188,7 +189,8 @@ def test_template_svg_is_1_to_1(tmp_path):
     expected = np.hypot(35, 20) * 2.8 + 2.8  # centre to centre, plus half a voxel at each end
     drawn = np.hypot(float(diagonal.get("x2")) - float(diagonal.get("x1")),
                      float(diagonal.get("y2")) - float(diagonal.get("y1")))
-    assert drawn == pytest.approx(expected, abs=0.01) and float(diagonal.get("data-length-mm")) == pytest.approx(expected, abs=0.05)
+    assert drawn == pytest.approx(expected, abs=0.01)
+    assert float(diagonal.get("data-length-mm")) == pytest.approx(expected, abs=0.05)
     row = [f for f in fibers if f.get("data-face") == "top" and f.get("data-number") == "2"][0]
     length = float(row.get("data-length-mm"))
     assert length == pytest.approx(2 * np.sqrt(70**2 - 0.7**2), abs=0.1)  # clipped to the disc's edge

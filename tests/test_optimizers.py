@@ -107,7 +107,8 @@ def test_ppo_trains_through_the_cli_and_design_loads_it(tmp_path):
     best = json.loads((out / "best.json").read_text())
     assert best["evaluations"] == 24 and np.isfinite(best["best_error"])
     design_json = tmp_path / "design.json"
-    proc = cli("design", "--policy", str(out / "model_seed0.zip"), "--target", "monkey_saddle", "--out", str(design_json))
+    proc = cli("design", "--policy", str(out / "model_seed0.zip"), "--target", "monkey_saddle",
+               "--out", str(design_json))
     assert proc.returncode == 0, proc.stderr
     assert "design in" in proc.stdout and "simulated error" in proc.stdout
     design = json.loads(design_json.read_text())

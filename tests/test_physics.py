@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sim import RelaxConfig, SheetModel, Relaxer, simulate
+from sim import RelaxConfig, Relaxer, SheetModel, simulate
 from sim.fibers import FiberPattern
 
 from .conftest import SMALL, reference
