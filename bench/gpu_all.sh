@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The GPU stages, most important first, each under its own time limit so that one slow stage costs only
-# itself; part 1 fits the device's 10-minute call. Results: $OUT/<stage>-<tree>.tgz (8 files at most).
-#   bench/gpu_all.sh 1|2|settle   (from the checkout, warp on PYTHONPATH, the previous version in .before)
+# The GPU stages on a CUDA machine, most important first, each under its own time limit so that one slow
+# stage costs only itself; part 1 takes under 10 minutes. Results: $OUT/<stage>-<tree>.tgz (8 files at most).
+#   bench/gpu_all.sh 1|2|settle   (from the checkout; warp importable, installed or on PYTHONPATH; the
+#                                  previous version in .before)
 run() { local t=$1; shift; echo "== $* (limit ${t}s)"; timeout "$t" "$@" || echo "!! $* ended with $?"; }
 if [ "${1:-1}" = 1 ]; then
   run 60 bash bench/gpu_run.sh check

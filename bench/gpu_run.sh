@@ -1,16 +1,19 @@
 #!/usr/bin/env bash
-# One GPU benchmark stage on the lent machine, results under $OUT/<stage>/ (tarred, so they all come back).
+# One GPU benchmark stage on a CUDA machine, results in $OUT/<stage>-<name>.tgz (default OUT: /tmp/out).
 #   bench/gpu_run.sh STAGE [TREE]
 # TREE is the source tree to time (default: this checkout; .before holds the previous version's sim/).
-# NAME renames the result (default: the tree's folder name).
+# NAME renames the result (default: the tree's folder name). Warp must be importable: installed, or its
+# folder on PYTHONPATH, which is kept (TREE goes in front of it).
 set -u
 stage=$1
 tree=${2:-$PWD}
 name=${NAME:-$(basename "$tree")}
 out=${OUT:-/tmp/out}/$stage-$name
 mkdir -p "$out"
-export PYTHONPATH=/tmp/site:$tree
+export PYTHONPATH="$tree${PYTHONPATH:+:$PYTHONPATH}"
 cd "$tree"
+python3 -c "import warp" 2> /dev/null || {
+  echo "gpu_run.sh: warp is not importable: pip install warp-lang, or put its folder on PYTHONPATH" >&2; exit 1; }
 nvidia-smi --query-gpu=name,memory.total,clocks.max.sm,clocks.max.mem --format=csv > "$out/gpu.csv"
 case $stage in
   check) t0=$EPOCHREALTIME; python3 bench/check_device.py --device cuda --out "$out/check.npz" > "$out/check.json"
