@@ -15,7 +15,7 @@ from scipy.interpolate import RegularGridInterpolator
 
 from sim.grid import marker_centres_m
 
-from .capture import Capture, Intrinsics
+from .capture import Capture, Intrinsics, load_sdk
 
 D415_COLOR = Intrinsics(width=1280, height=720, fx=920.0, fy=920.0, ppx=640.0, ppy=360.0)
 SHEET_RGB = (225, 175, 150)
@@ -84,8 +84,7 @@ def render(top_heights_m: np.ndarray, voxel_size_m: float, *, intrinsics: Intrin
 
 def record(path, frames: list[Capture]) -> Path:
     """Write frames through pyrealsense2's software_device into a recording (SDK 2.59+ writes .db3)."""
-    import pyrealsense2 as rs
-
+    rs = load_sdk()
     path = Path(path)
     intr = frames[0].intrinsics
     ri = rs.intrinsics()
@@ -113,7 +112,8 @@ def record(path, frames: list[Capture]) -> Path:
         sensor.start(sync)
     for k, cap in enumerate(frames):
         z16 = np.round(cap.depth_m * 1000.0).astype(np.uint16)
-        for sensor, profile, pixels, bpp in ((sensors[0], profiles[0], z16, 2), (sensors[1], profiles[1], cap.color, 3)):
+        streams = ((sensors[0], profiles[0], z16, 2), (sensors[1], profiles[1], cap.color, 3))
+        for sensor, profile, pixels, bpp in streams:
             f = rs.software_video_frame()
             f.pixels, f.stride, f.bpp = np.ascontiguousarray(pixels), intr.width * bpp, bpp
             f.timestamp, f.domain, f.frame_number = k * 33.3, rs.timestamp_domain.hardware_clock, k

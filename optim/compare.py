@@ -19,6 +19,8 @@ import numpy as np  # noqa: E402
 
 from sim import RelaxConfig, SheetSpec  # noqa: E402
 
+from .methods import make_method  # noqa: E402
+
 METHODS = ("memetic", "ga", "cmaes", "afpo", "ppo", "ngopt")
 # Sheets per generation: the paper's 20 for its GA and the methods compared with it; the batched methods
 # take larger generations, which cost a GPU about as much time as one sheet.
@@ -44,8 +46,6 @@ def curves(history, trials):
 
 
 def run_one(method_name, target, folder, budget, seeds, population, k, spec, relax, device, progress):
-    from sim.cli import make_method
-
     from .run import evolve
 
     t0 = time.perf_counter()
@@ -121,7 +121,8 @@ def plot_target(path, name, method_curves, budget):
 def markdown(rows, budget, seeds, spec) -> str:
     lines = ["# Optimizer comparison", "",
              f"Budget {budget} simulated sheets per seed, {seeds} seed(s), {spec.diameter_voxels}-voxel sheet.", "",
-             "| target | method | mean error | best | std | sheets (all seeds) | wall s |", "|---|---|---|---|---|---|---|"]
+             "| target | method | mean error | best | std | sheets (all seeds) | wall s |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['target']} | {r['method']} | {r['mean_error']:.2%} | {r['best_error']:.2%} | "
                      f"{r['std_error']:.2%} | {r['evaluations']} | {r['wall_s']:.1f} |")

@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from sim.fibers import fiber_mask
