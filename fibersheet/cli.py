@@ -89,6 +89,10 @@ def cmd_simulate(args) -> int:
 
 QUICK = dict(diameter=25, population=10, generations=10, trials=1)
 PAPER = dict(diameter=50, population=20, generations=120, trials=3)
+# The batched methods spend the same sheets (the paper's 2,400 a trial; about a minute on a CPU for the
+# quick run) in fewer, larger generations: a generation of a few hundred sheets costs a GPU about as much
+# time as one sheet.
+BATCHED = {"quick": dict(population=16, generations=10), "paper": dict(population=48, generations=50)}
 
 
 def cmd_evolve(args) -> int:
@@ -97,6 +101,8 @@ def cmd_evolve(args) -> int:
     from sim.spec import RelaxConfig
 
     preset = QUICK if args.quick else PAPER
+    if args.method in ("memetic", "ngopt"):
+        preset = {**preset, **BATCHED["quick" if args.quick else "paper"]}
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
     objectives = [o for o in (args.objectives or "").split(",") if o]
@@ -217,13 +223,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     e = sub.add_parser("evolve", help="evolve fiber designs for a target shape (the paper's GA, CMA-ES or AFPO)")
-    e.add_argument("--method", default="ga", help="ga (the paper's, default), cmaes or afpo")
+    e.add_argument("--method", default="memetic",
+                   help="memetic (default: batched, structure-aware search), ga (the paper's), cmaes, afpo, "
+                        "or ngopt (nevergrad, an optional extra)")
     e.add_argument("--objectives", help="afpo only: extra objectives, comma-separated: length,count,crossings")
     e.add_argument("--budget", type=int, help="stop before the simulated sheets would exceed this many")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")
     e.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
-    e.add_argument("--population", type=int, help="individuals per generation (default 20)")
-    e.add_argument("--generations", type=int, help="generations, the initial one included (default 120)")
+    e.add_argument("--population", type=int,
+                   help="new sheets per generation (default 20, memetic/ngopt 48; --quick 10, memetic/ngopt 16)")
+    e.add_argument("--generations", type=int,
+                   help="generations, the initial one included (default 120, memetic/ngopt 50; --quick 10)")
     e.add_argument("--trials", type=int, help="independent trials run side by side (default 3)")
     e.add_argument("--seed", type=int, default=0, help="seed of every trial's random stream (default 0)")
     add_sheet_options(e, "50, --quick 25")
@@ -282,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     cp = sub.add_parser("compare", help="compare optimizers on equal budgets of simulated sheets")
     cp.add_argument("--targets", default="saddle,monkey_saddle")
-    cp.add_argument("--methods", default="ga,cmaes,afpo,ppo")
+    cp.add_argument("--methods", default="memetic,ga,cmaes,afpo,ppo")
     cp.add_argument("--budget", type=int, help="simulated sheets per seed (default 2400, --quick 40)")
     cp.add_argument("--seeds", type=int, help="seeds per method (default 3, --quick 2)")
     add_sheet_options(cp, "50, --quick 15")

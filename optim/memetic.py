@@ -29,9 +29,10 @@ from sim.grid import disc_mask
 from .evaluate import Evaluator
 from .ga import SearchConfig, record_history, trial_rngs
 
-MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop", "face", "cross", "add", "remove")
+MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop", "face", "cross", "add", "add_axis",
+         "remove")
 # Moves that pick their own fiber from the guide; the others change a fiber drawn by the guide's weights.
-GUIDED = ("add", "remove")
+GUIDED = ("add", "add_axis", "remove")
 # Recent successes fade by this factor a generation, so the move weights follow the search's stage.
 DECAY = 0.8
 FLOOR = 0.02  # no move's probability falls below this share
@@ -45,12 +46,14 @@ class MemeticConfig(SearchConfig):
 
     population: int = 48
     generations: int = 50
-    elites: int = 6
+    elites: int | None = None  # default: 6, or the population if it is smaller
     patience: int = 12
     polish: float = 0.5
 
     def __post_init__(self):
         super().__post_init__()
+        if self.elites is None:
+            object.__setattr__(self, "elites", min(6, self.population))
         if not isinstance(self.elites, int) or not 1 <= self.elites <= self.population:
             raise ValueError(f"elites must be an integer in 1..population ({self.population}), got {self.elites!r}")
         if not isinstance(self.patience, int) or self.patience < 1:
@@ -182,12 +185,13 @@ def trace(guide: Guide, i: int, j: int, u: np.ndarray, n: int) -> np.ndarray:
     return np.clip(np.rint(np.concatenate(ends)), 0, n - 1).astype(np.int64)
 
 
-def guided_fiber(rng: np.random.Generator, guide: Guide, n: int) -> tuple[int, np.ndarray]:
-    """(face, fiber): a fiber through a voxel drawn by the guide, along the direction it asks for, on the
-    face it asks for (0 top, 1 bottom); half the time snapped to the nearer axis."""
+def guided_fiber(rng: np.random.Generator, guide: Guide, n: int, snap: bool) -> tuple[int, np.ndarray]:
+    """(face, fiber): a fiber through a voxel drawn by the guide, along the direction it asks for (snapped to
+    the nearer axis if ``snap``: a straight fiber bends the sheet several times as much as a stepped one),
+    on the face it asks for (0 top, 1 bottom)."""
     e, i, j = guide.draw(rng)
     theta = float(guide.theta[e, i, j])
-    if rng.random() < 0.5:
+    if snap:
         theta = 0.0 if abs(np.cos(theta)) >= abs(np.sin(theta)) else np.pi / 2
     u = np.array([np.cos(theta), np.sin(theta)])
     move = rng.random()
@@ -208,7 +212,7 @@ def guided_design(rng: np.random.Generator, guide: Guide, k: int, n: int) -> np.
     inert = inert_fiber(n)
     filled = [0, 0]
     for _ in range(8 * k):
-        face, fiber = guided_fiber(rng, guide, n)
+        face, fiber = guided_fiber(rng, guide, n, snap=rng.random() < 0.5)
         if filled[face] < k:
             genome[face, filled[face]] = fiber
             filled[face] += 1
@@ -240,8 +244,8 @@ def apply_move(move: str, rng: np.random.Generator, genome: np.ndarray, n: int, 
     k = genome.shape[1]
     if move in GUIDED and guide is None:
         move = "axis"
-    if move == "add":  # the fiber the curvature asks for, in place of the face's least needed one
-        face, fiber = guided_fiber(rng, guide, n)
+    if move in ("add", "add_axis"):  # the fiber the curvature asks for, in place of the face's least needed one
+        face, fiber = guided_fiber(rng, guide, n, snap=move == "add_axis")
         weight = guide.weight.sum(axis=0)
         need = [weight[fiber_mask(f, n)].sum() + 1e-3 * rng.random() for f in child[face]]
         child[face, int(np.argmin(need))] = fiber
@@ -355,9 +359,13 @@ class Memetic:
         return (1 - FLOOR * len(MOVES)) * p + FLOOR
 
     def _fresh(self, rng, flat: Guide, n):
-        """A design from no parent: half from the prior, half laid along the target's own curvature."""
-        k = self.config.fibers_per_face
-        return prior_design(rng, k, n) if rng.random() < 0.5 else guided_design(rng, flat, k, n)
+        """A design from no parent: a third drawn as the paper's GA draws them (endpoints uniform), a third
+        from the row/column prior, a third laid along the target's own curvature. Weak stepped fibers suit
+        shallow targets, straight ones deep ones; selection keeps what fits."""
+        k, u = self.config.fibers_per_face, rng.random()
+        if u < 1 / 3:
+            return rng.integers(0, n, size=(2, k, 4))
+        return prior_design(rng, k, n) if u < 2 / 3 else guided_design(rng, flat, k, n)
 
     def _children(self, t, state, evaluator):
         """population new designs for trial t and, for each, its parent (-1: fresh) and the moves used."""

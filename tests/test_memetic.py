@@ -1,0 +1,150 @@
+"""The memetic search: its moves, the guide, determinism, the exact budget, and finding a known design."""
+
+import numpy as np
+import pytest
+
+from optim.evaluate import Evaluator, genome_to_pattern
+from optim.memetic import (
+    MOVES,
+    Memetic,
+    MemeticConfig,
+    apply_move,
+    curvature_need,
+    design_key,
+    extend_to_rim,
+    neighbours,
+)
+from sim import SheetSpec, simulate
+from sim.fibers import FiberPattern, fiber_mask
+from sim.metrics import simulation_error
+
+TINY = SheetSpec(diameter_voxels=15)
+
+
+@pytest.fixture(scope="module")
+def axis_target():
+    """The shape of a simulated axis-aligned design, so a design with 0 % error exists."""
+    design = FiberPattern(top=((0, 4, 14, 4), (0, 10, 14, 10)), bottom=((7, 0, 7, 14),))
+    return simulate(design, spec=TINY).top[0]
+
+
+def run(target, budget, seed=0, trials=1, **settings):
+    evaluator = Evaluator(target, TINY)
+    method = Memetic(MemeticConfig(fibers_per_face=3, trials=trials, seed=seed, generations=10**6, **settings))
+    state = method.start(evaluator)
+    while state.evaluations + trials * method.new_per_generation <= budget * trials:
+        state = method.step(state, evaluator)
+    return method, state, evaluator
+
+
+def test_design_key_sees_only_the_voxels_under_fibers():
+    n = 25
+    a = np.array([[[0, 12, 24, 12]], [[3, 3, 3, 3]]])
+    flipped = np.array([[[24, 12, 0, 12]], [[3, 3, 3, 3]]])  # the same fiber drawn the other way
+    corner = np.array([[[0, 12, 24, 12]], [[0, 0, 0, 0]]])  # the bottom fiber moved off the disc
+    off = np.array([[[0, 12, 24, 12]], [[0, 1, 1, 0]]])  # another fiber wholly off the disc
+    assert design_key(a, n) == design_key(flipped, n)
+    assert design_key(corner, n) == design_key(off, n) != design_key(a, n)
+    # Swapping the faces is another sheet.
+    assert design_key(a[::-1], n) != design_key(a, n)
+
+
+def test_moves_stay_on_the_grid_and_change_the_design():
+    rng = np.random.default_rng(1)
+    n, k = 25, 4
+    genome = rng.integers(0, n, size=(2, k, 4))
+    target = simulate(genome_to_pattern(genome), spec=SheetSpec(diameter_voxels=n)).top[0]
+    guide = curvature_need(target, None, 0.0028)
+    mate = rng.integers(0, n, size=(2, k, 4))
+    changed = {m: 0 for m in MOVES}
+    for _ in range(40):
+        for move in MOVES:
+            child = apply_move(move, rng, genome, n, mate, guide)
+            assert child.shape == genome.shape and child.min() >= 0 and child.max() < n
+            changed[move] += int(not np.array_equal(child, genome))
+    assert all(count > 0 for count in changed.values()), changed
+    with pytest.raises(ValueError, match="unknown move"):
+        apply_move("teleport", rng, genome, n, mate, guide)
+
+
+def test_extend_reaches_the_grid_edge_along_the_fiber():
+    assert extend_to_rim(np.array([5, 7, 10, 7]), 25).tolist() == [0, 7, 24, 7]
+    assert extend_to_rim(np.array([3, 3, 5, 5]), 25).tolist() == [0, 0, 24, 24]
+    assert extend_to_rim(np.array([6, 6, 6, 6]), 25).tolist() == [6, 6, 6, 6]
+
+
+def test_neighbours_are_every_one_voxel_change_of_one_fiber():
+    genome = np.array([[[5, 5, 10, 5]], [[7, 2, 7, 12]]])
+    near = neighbours(genome, 25)
+    assert near.shape == (2 * 3 * 8, 2, 1, 4)
+    diff = np.abs(near - genome).reshape(len(near), -1)
+    assert diff.max() == 1 and (diff.sum(axis=1) > 0).all()
+    # Each changes one fiber only.
+    assert all((np.abs(c - genome).sum(axis=-1) > 0).sum() == 1 for c in near)
+
+
+def test_the_guide_reads_face_and_direction_from_curvature():
+    """A top fiber along x curls the sheet up along x: the flat sheet's guide asks for a top fiber along x
+    there, and the sheet itself asks for nothing more."""
+    n = 25
+    spec = SheetSpec(diameter_voxels=n)
+    shape = simulate(FiberPattern(top=((3, 12, 21, 12),)), spec=spec).top[0]
+    guide = curvature_need(shape, None, spec.voxel_size_m)
+    e, i, j = np.unravel_index(np.argmax(guide.weight * (np.abs(np.arange(n) - 12) < 3)[None, None, :]),
+                               guide.weight.shape)
+    assert guide.lam[e, i, j] > 0  # a top fiber
+    assert abs(np.cos(guide.theta[e, i, j])) > 0.9  # along x
+    np.testing.assert_allclose(guide.weight.sum(), 1.0)
+    assert np.abs(curvature_need(shape, shape, spec.voxel_size_m).lam).max() == 0
+
+
+def test_same_seed_same_run_and_the_budget_is_exact(axis_target):
+    method, a, evaluator = run(axis_target, 48, seed=5, population=12)
+    _, b, _ = run(axis_target, 48, seed=5, population=12)
+    _, c, _ = run(axis_target, 48, seed=6, population=12)
+    assert a.history == b.history and np.array_equal(a.best_genomes, b.best_genomes)
+    assert a.history != c.history
+    # Every generation simulates exactly `population` new sheets, none twice.
+    assert a.evaluations == evaluator.evaluations == 48
+    assert len(a.memo[0]) == 48
+    # The reported best is the simulator's error of the reported design.
+    best = method.best(a)[0]
+    again = simulate(genome_to_pattern(best["genome"]), spec=TINY).top[0]
+    assert simulation_error(again, axis_target) == pytest.approx(best["error"])
+    errors = [r["best_error"] for r in a.history]
+    assert errors == sorted(errors, reverse=True)
+
+
+def test_trials_are_independent(axis_target):
+    _, alone, _ = run(axis_target, 36, seed=2, trials=1, population=12)
+    _, side, _ = run(axis_target, 36, seed=2, trials=2, population=12)
+    assert [r["best_error"] for r in alone.history] == [r["best_error"] for r in side.history if r["trial"] == 0]
+
+
+def test_finds_a_known_axis_aligned_design(axis_target):
+    method, state, _ = run(axis_target, 240, seed=0, population=16)
+    best = method.best(state)[0]
+    assert best["error"] < 0.01, f"best error {best['error']:.2%} after {state.evaluations} sheets"
+    # The design found puts fibers where the target's design has them, on the right faces.
+    pattern = genome_to_pattern(best["genome"])
+    rows = pattern.mask("top", 15)
+    assert rows[:, 4].sum() >= 10 and rows[:, 10].sum() >= 10
+
+
+def test_bad_settings_are_clear_errors():
+    with pytest.raises(ValueError, match="elites must be"):
+        MemeticConfig(population=8, elites=9)
+    with pytest.raises(ValueError, match="polish must be"):
+        MemeticConfig(polish=1.5)
+    with pytest.raises(ValueError, match="patience must be"):
+        MemeticConfig(patience=0)
+    assert MemeticConfig(population=4).elites == 4
+
+
+def test_fiber_masks_of_the_moves_use_the_disc():
+    # A fiber moved wholly off the disc by 'drop' leaves the sheet with no fiber voxel there.
+    rng = np.random.default_rng(0)
+    genome = np.array([[[0, 12, 24, 12]], [[12, 0, 12, 24]]])
+    for _ in range(20):
+        child = apply_move("drop", rng, genome, 25, genome)
+        assert sum(fiber_mask(f, 25).sum() for f in child.reshape(-1, 4)) == 25
