@@ -39,8 +39,8 @@ def run(target, budget, seed=0, trials=1, **settings):
 
 def test_design_key_sees_only_the_voxels_under_fibers():
     n = 25
-    a = np.array([[[0, 12, 24, 12]], [[3, 3, 3, 3]]])
-    flipped = np.array([[[24, 12, 0, 12]], [[3, 3, 3, 3]]])  # the same fiber drawn the other way
+    a = np.array([[[0, 12, 24, 12]], [[12, 3, 12, 20]]])
+    flipped = np.array([[[24, 12, 0, 12]], [[12, 20, 12, 3]]])  # the same fibers drawn the other way
     corner = np.array([[[0, 12, 24, 12]], [[0, 0, 0, 0]]])  # the bottom fiber moved off the disc
     off = np.array([[[0, 12, 24, 12]], [[0, 1, 1, 0]]])  # another fiber wholly off the disc
     assert design_key(a, n) == design_key(flipped, n)
@@ -90,10 +90,9 @@ def test_the_guide_reads_face_and_direction_from_curvature():
     spec = SheetSpec(diameter_voxels=n)
     shape = simulate(FiberPattern(top=((3, 12, 21, 12),)), spec=spec).top[0]
     guide = curvature_need(shape, None, spec.voxel_size_m)
-    e, i, j = np.unravel_index(np.argmax(guide.weight * (np.abs(np.arange(n) - 12) < 3)[None, None, :]),
-                               guide.weight.shape)
-    assert guide.lam[e, i, j] > 0  # a top fiber
-    assert abs(np.cos(guide.theta[e, i, j])) > 0.9  # along x
+    # On the fiber the larger need is the positive one (a top fiber), and it runs along x.
+    assert guide.lam[0, 12, 12] > abs(guide.lam[1, 12, 12]) > 0
+    assert abs(np.cos(guide.theta[0, 12, 12])) > 0.99
     np.testing.assert_allclose(guide.weight.sum(), 1.0)
     assert np.abs(curvature_need(shape, shape, spec.voxel_size_m).lam).max() == 0
 
