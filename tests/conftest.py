@@ -8,9 +8,9 @@ from hardware.capture import CameraError, load_sdk
 from sim import SheetSpec, hand_saddle, simulate
 from sim.fibers import FiberPattern
 
-# The Voxelyze reference shapes live in the shared folder beside the checkout.
-REFERENCE = Path(os.environ.get("FIBERSHEET_REFERENCE",
-                                Path(__file__).resolve().parents[2] / "shared" / "reference" / "voxelyze"))
+# The Voxelyze reference shapes the tests use are kept in the repository (tests/data/voxelyze/README.md says
+# where they come from); FIBERSHEET_REFERENCE points the tests at another copy.
+REFERENCE = Path(os.environ.get("FIBERSHEET_REFERENCE", Path(__file__).resolve().parent / "data" / "voxelyze"))
 SMALL = SheetSpec(diameter_voxels=25)
 
 # An asymmetric design on the 25 grid: two diagonal fibers on top, one axis and one steep fiber below.
@@ -18,11 +18,12 @@ ASYMMETRIC = FiberPattern(top=((2, 3, 20, 18), (5, 21, 16, 1)), bottom=((0, 12, 
 
 
 def reference(name: str, kind: str = "aligned") -> np.ndarray:
+    """A Voxelyze reference array; it ships with the tests, so a missing one is a failure, never a skip."""
     path = REFERENCE / f"{name}_{kind}.npy"
     if not path.exists():
-        if os.environ.get("CI"):  # CI always has the references: a missing one is a failure, not a skip
-            pytest.fail(f"Voxelyze reference {path} is missing")
-        pytest.skip(f"Voxelyze reference {path} is not available")
+        override = os.environ.get("FIBERSHEET_REFERENCE")
+        where = f" (FIBERSHEET_REFERENCE={override})" if override else ""
+        pytest.fail(f"Voxelyze reference {path} is missing{where}")
     return np.load(path)
 
 

@@ -49,10 +49,10 @@ def test_json_round_trip_and_fiber_reference_file():
 
     p = hand_saddle(50)
     assert FiberPattern.from_dict(json.loads(json.dumps(p.to_dict()))) == p
-    path = REFERENCE / "fibers.json"
-    if path.exists():
-        ref = json.loads(path.read_text())["hand_saddle"]
-        assert [list(f) for f in p.top] == ref["top_face_fibers_x0y0x1y1"]
+    for run, n in (("hand_saddle", 50), ("hand_saddle_d25", 25)):
+        ref = json.loads((REFERENCE / "fibers.json").read_text())[run]
+        assert [list(f) for f in hand_saddle(n).top] == ref["top_face_fibers_x0y0x1y1"]
+        assert [list(f) for f in hand_saddle(n).bottom] == ref["bottom_face_fibers_x0y0x1y1"]
 
 
 @pytest.mark.parametrize("design, message", [

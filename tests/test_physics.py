@@ -1,12 +1,15 @@
 """Physical invariants and the comparison with Voxelyze's equilibrium shapes."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from sim import RelaxConfig, Relaxer, SheetModel, simulate
+from sim import RelaxConfig, Relaxer, SheetModel, make_grid, simulate
 from sim.fibers import FiberPattern
 
-from .conftest import SMALL, reference
+from .conftest import REFERENCE, SMALL, reference
 
 # Normalized error sum|s - t| / sum|t| of the top layer against Voxelyze; the issue's bound (goal 2 %).
 VOXELYZE_TOLERANCE = 0.05
@@ -26,6 +29,21 @@ def quadratic_curvatures(top):
     a = np.stack([np.ones_like(x), x, y, x * x, y * y, x * y], axis=1)
     coef = np.linalg.lstsq(a, top[inside], rcond=None)[0]
     return 2 * coef[3], 2 * coef[4]
+
+
+def test_the_voxelyze_references_ship_with_the_tests_and_share_our_grid():
+    # In the repository itself, whatever FIBERSHEET_REFERENCE says: a plain clone runs the comparisons.
+    shipped = Path(__file__).resolve().parent / "data" / "voxelyze"
+    runs = json.loads((shipped / "runs.json").read_text())
+    assert set(runs) == {"hand_saddle", "hand_saddle_d25", "no_fibers"}
+    for run, info in runs.items():
+        for kind in ("aligned", "material"):
+            assert (shipped / f"{run}_{kind}.npy").is_file()
+        n = info["grid_n"]
+        grid = make_grid(n)
+        assert (grid.voxel_count, grid.bond_count) == (info["n_voxels"], info["n_links"])
+        assert reference(run).shape == reference(run, "material").shape == (3, n, n)
+    assert (REFERENCE / "fibers.json").is_file()
 
 
 def test_every_sheet_settles_with_finite_heights(small_batch):
