@@ -2,10 +2,58 @@
 
 from __future__ import annotations
 
+import ctypes
 import os
+import sys
+import tempfile
 
 import numpy as np
 import warp as wp
+
+# What Warp's native library prints at start-up on a machine without the NVIDIA driver.
+NO_DRIVER = "Could not find or load the NVIDIA CUDA driver"
+
+
+def cuda_driver_loadable() -> bool:
+    """Whether the NVIDIA driver library opens here: where it does not, Warp has no GPU to offer."""
+    for name in ("libcuda.so.1", "libcuda.so", "nvcuda.dll", "libcuda.dylib"):
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            continue
+    return False
+
+
+def init_warp():
+    """``wp.init()``, without Warp's warning about the missing CUDA driver where there is no driver.
+
+    On a CPU-only machine that line would open every command's output though nobody asked for a GPU; a
+    request for a CUDA device still fails, with a message of ours (``resolve_devices``). The warning is
+    printed by Warp's C library, so it is caught at the file descriptor; anything else printed is passed on.
+    """
+    if cuda_driver_loadable():
+        wp.init()
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as caught:
+        os.dup2(caught.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        caught.seek(0)
+        text = caught.read().decode(errors="replace")
+    # The warning may lack its own newline, so drop it by its text rather than by line.
+    rest = text.replace(f"Warp CUDA warning: {NO_DRIVER}. GPU execution will not be available.", "")
+    if rest.strip():
+        sys.stderr.write(rest)
+
+
+def _why_no_cuda() -> str:
+    return "" if cuda_driver_loadable() else " (Warp could not find or load the NVIDIA CUDA driver)"
 
 
 def resolve_devices(device) -> list[str]:
@@ -14,7 +62,7 @@ def resolve_devices(device) -> list[str]:
         if device == "cuda:all":
             names = [d.alias for d in wp.get_cuda_devices()]
             if not names:
-                raise ValueError("device 'cuda:all': no CUDA device is visible here")
+                raise ValueError(f"device 'cuda:all': no CUDA device is visible here{_why_no_cuda()}")
         else:
             names = [part.strip() for part in device.split(",") if part.strip()]
     else:
@@ -23,7 +71,7 @@ def resolve_devices(device) -> list[str]:
         raise ValueError(f"no device named in {device!r}")
     for name in names:
         if name.startswith("cuda") and not wp.is_cuda_available():
-            raise ValueError(f"device {name!r}: no CUDA device is available here; use 'cpu'")
+            raise ValueError(f"device {name!r}: no CUDA device is available here{_why_no_cuda()}; use 'cpu'")
         try:
             wp.get_device(name)
         except Exception as err:  # Warp raises a bare RuntimeError for unknown names

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,34 @@ class SimResult:
         return len(self.patterns)
 
 
+@contextmanager
+def _no_bar(total_steps, sheets):
+    yield None
+
+
+def _progress_callback(progress):
+    """A context manager factory (total_steps, sheets) -> the callback ``relax`` calls, from ``progress``."""
+    if progress is None or progress is False:
+        return _no_bar
+    if progress is True:
+        @contextmanager
+        def bar(total_steps, sheets):
+            from tqdm import tqdm
+
+            with tqdm(total=total_steps, desc=f"simulating {sheets} sheet(s)", unit="step") as pbar:
+                def report(steps, done):
+                    pbar.update(min(steps, total_steps) - pbar.n)
+                    pbar.set_postfix(settled=f"{done}/{sheets}")
+                yield report
+        return bar
+    if callable(progress):
+        @contextmanager
+        def given(total_steps, sheets):
+            yield progress
+        return given
+    raise ValueError(f"progress must be None, True, False or a callable(steps_done, sheets_done), got {progress!r}")
+
+
 class SimulationDiverged(RuntimeError):
     """Raised by ``simulate(..., check=True)`` when a sheet diverged or did not settle."""
 
@@ -57,13 +86,16 @@ def simulate(designs, *, spec=None, config: RelaxConfig = RelaxConfig(), device:
     device: "cpu", "cuda", "cuda:1", a comma-separated list such as "cuda:0,cuda:1", or "cuda:all".
     shards: how many pieces the batch is cut into, dealt over the devices (default: one per GPU, or one
         per CPU core). Every sheet settles exactly as it would alone, so the split never changes a result.
-    progress: optional callable(steps_done, sheets_done). check: raise if any sheet fails to settle.
+    progress: None or False (quiet), True (a progress bar on stderr), or a callable(steps_done, sheets_done).
+    check: raise if any sheet fails to settle.
     """
     designs = design_list(designs)
     specs = batch_specs(spec, len(designs))
+    callback = _progress_callback(progress)
     plan = plan_shards(len(designs), resolve_devices(device), shards)
     models = [SheetModel.build([designs[i] for i in idx], [specs[i] for i in idx], device=dev) for dev, idx in plan]
-    outs = relax([Relaxer(m, config) for m in models], progress)
+    with callback(config.max_steps, len(designs)) as report:
+        outs = relax([Relaxer(m, config) for m in models], report)
     join = lambda name: np.concatenate([getattr(o, name) for o in outs])  # noqa: E731
     grid, size = models[0].grid, models[0].voxel_size_m
     positions = join("positions")

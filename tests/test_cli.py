@@ -40,15 +40,23 @@ def test_bad_design_is_a_clear_error_not_a_traceback(tmp_path):
     assert proc.returncode == 2 and "no such file" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_missing_gpu_is_a_clear_error(tmp_path):
+def test_missing_gpu_is_a_clear_error_and_otherwise_never_mentioned(tmp_path):
     import warp as wp
 
+    design = tmp_path / "d.json"
+    design.write_text(json.dumps({"top": [[0, 6, 12, 6]], "bottom": []}))
+    proc = run("simulate", str(design), "--diameter", "13")
+    assert proc.returncode == 0, proc.stderr
+    # Warp's "Could not find or load the NVIDIA CUDA driver" is noise where nobody asked for a GPU.
+    assert "CUDA" not in proc.stdout + proc.stderr and "warning" not in proc.stderr.lower()
     if wp.is_cuda_available():
         return
-    design = tmp_path / "d.json"
-    design.write_text(json.dumps(hand_saddle().to_dict()))
-    proc = run("simulate", str(design), "--device", "cuda")
+    proc = run("simulate", str(design), "--diameter", "13", "--device", "cuda")
     assert proc.returncode != 0 and "no CUDA device" in proc.stderr and "Traceback" not in proc.stderr
+    from sim.devices import cuda_driver_loadable
+
+    if not cuda_driver_loadable():
+        assert "could not find or load the NVIDIA CUDA driver" in proc.stderr
 
 
 def test_python_m_fibersheet_is_the_command():

@@ -45,6 +45,15 @@ def test_progress_counts_sheets_over_all_shards():
     assert max(seen) == len(DESIGNS)
 
 
+def test_progress_may_be_a_flag(whole, capsys):
+    for flag in (False, None, True):
+        result = simulate(DESIGNS, spec=TINY, shards=2, progress=flag)
+        np.testing.assert_array_equal(result.positions, whole.positions)
+    assert "simulating 5 sheet(s)" in capsys.readouterr().err  # True draws a bar
+    with pytest.raises(ValueError, match="progress must be"):
+        simulate(DESIGNS, spec=TINY, progress="yes")
+
+
 def test_plan_is_contiguous_balanced_and_round_robin():
     plan = plan_shards(10, ["cpu", "cpu"], shards=3)
     assert [list(idx) for _, idx in plan] == [[0, 1, 2, 3], [4, 5, 6], [7, 8, 9]]
