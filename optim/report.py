@@ -13,6 +13,7 @@ from sim.metrics import hausdorff_distance
 
 from .evaluate import genome_to_pattern
 from .ga import random_genomes
+from .run import read_config
 
 PAPER = {
     "saddle": {"mean": 0.0312, "best": 0.0279, "hausdorff": 8.23, "per_design": [0.0337, 0.0279, 0.0319]},
@@ -61,16 +62,16 @@ def report(run_dirs, seed: int = 0) -> str:
     lines = ["# Reproduction report", ""]
     fibers_seen = set()
     for run in map(Path, run_dirs):
-        config = json.loads((run / "config.json").read_text())
+        config = read_config(run)
         best = json.loads((run / "best.json").read_text())
         target, n = config["target"], config["sheet"]["diameter_voxels"]
-        k = config["ga"]["fibers_per_face"]
+        k = config["search"]["fibers_per_face"]
         fibers_seen.add(k)
         errors = [d["error"] for d in best["designs"]]
         paper = PAPER.get(target, {})
         lines += [f"## {target} ({run})", "",
-                  f"{len(errors)} trial(s), population {config['ga']['population']}, "
-                  f"{config['ga']['generations']} generations, {k} fibers per face, {n}-voxel sheet, "
+                  f"{len(errors)} trial(s), population {config['search']['population']}, "
+                  f"{config['search']['generations']} generations, {k} fibers per face, {n}-voxel sheet, "
                   f"{best['evaluations']} simulated sheets, device {config['device']}.", "",
                   "| Design | Simulation error | Paper |", "|---|---|---|"]
         for t, e in enumerate(errors):

@@ -60,6 +60,14 @@ def load_checkpoint(path: Path):
     return state
 
 
+def read_config(run: Path) -> dict:
+    """A run folder's config.json, with an older folder's "ga" key read as "search"."""
+    config = json.loads((Path(run) / "config.json").read_text())
+    if "search" not in config and "ga" in config:
+        config["search"] = config.pop("ga")
+    return config
+
+
 def _write_json(path: Path, obj):
     tmp = path.with_name(path.name + ".partial")
     tmp.write_text(json.dumps(obj, indent=1))
@@ -77,13 +85,14 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
 
     out = Path(out)
     checkpoint = out / "checkpoint.pkl"
-    settings = {"method": method.name, "target": str(target), "sheet": spec.to_dict(), "ga": ga.to_dict(),
+    # The optimizer's settings are under "search" (runs before 0.2 called them "ga", whatever the method).
+    settings = {"method": method.name, "target": str(target), "sheet": spec.to_dict(), "search": ga.to_dict(),
                 "relax": relax.to_dict(), "budget": budget, "device": device, "version": package_version()}
     if resume:
         if not checkpoint.exists():
             raise RunError(f"{out}: nothing to resume (no checkpoint.pkl); start without --resume")
-        saved = json.loads((out / "config.json").read_text())
-        diff = [k for k in ("method", "target", "sheet", "ga", "relax", "budget") if saved.get(k) != settings[k]]
+        saved = read_config(out)
+        diff = [k for k in ("method", "target", "sheet", "search", "relax", "budget") if saved.get(k) != settings[k]]
         if diff:
             raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started with")
     elif out.exists() and any(out.iterdir()):

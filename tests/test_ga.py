@@ -164,7 +164,8 @@ def test_quick_preset_writes_the_whole_run_folder(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "simulation error" in proc.stdout and str(out) in proc.stdout
     config = json.loads((out / "config.json").read_text())
-    assert config["ga"]["population"] == 10 and config["sheet"]["diameter_voxels"] == 25 and config["device"] == "cpu"
+    assert config["search"]["population"] == 10 and "ga" not in config
+    assert config["sheet"]["diameter_voxels"] == 25 and config["device"] == "cpu"
     assert json.loads((out / "status.json").read_text())["state"] == "complete"
     best = json.loads((out / "best.json").read_text())
     assert len(best["designs"]) == 1 and len(best["designs"][0]["top"]) == 5
@@ -236,3 +237,19 @@ def test_an_older_checkpoint_with_tops_in_its_memo_still_loads(tmp_path, evaluat
     state.memo[0] = {k: (v, np.zeros((15, 15))) for k, v in errors.items()}
     (tmp_path / "checkpoint.pkl").write_bytes(pickle.dumps(state))
     assert load_checkpoint(tmp_path / "checkpoint.pkl").memo[0] == errors
+
+
+def test_a_run_folder_of_before_the_search_key_still_resumes(tmp_path):
+    from optim.ga import GA
+    from optim.run import RunError, evolve
+
+    out = tmp_path / "run"
+    settings = dict(fibers_per_face=1, population=2, generations=2, seed=5)
+    first = evolve(out, "saddle", GA(GAConfig(**settings)), TINY, progress=False)
+    config = json.loads((out / "config.json").read_text())
+    config["ga"] = config.pop("search")  # as 0.1 wrote it
+    (out / "config.json").write_text(json.dumps(config))
+    again = evolve(out, "saddle", GA(GAConfig(**settings)), TINY, resume=True, progress=False)
+    assert again["designs"] == first["designs"]
+    with pytest.raises(RunError, match="different settings \\(search\\)"):
+        evolve(out, "saddle", GA(GAConfig(**{**settings, "population": 3})), TINY, resume=True, progress=False)
