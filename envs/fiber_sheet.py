@@ -10,7 +10,7 @@ from sim import FiberPattern, RelaxConfig, SheetSpec, simulate
 from sim.grid import disc_mask
 from sim.metrics import simulation_error
 from sim.spec import as_spec
-from sim.targets import TargetError, load_target, validate
+from sim.targets import TargetError, alignment_for, load_target, validate
 
 from .targets import TargetDistribution
 
@@ -24,7 +24,8 @@ class FiberSheetEnv(gym.Env):
     An episode designs one fiber pattern for a pneumatic bilayer disc. Each step places one straight
     fiber; there are ``2 k`` steps: the k top-face fibers first, then the k bottom-face fibers. After the
     last fiber the sheet is inflated in the simulator (``sim.simulate``) and its top-face heights are
-    compared with the target by the paper's Eq. 1 (``sim.metrics.simulation_error``).
+    compared with the target by the paper's Eq. 1 (``sim.metrics.simulation_error``); a user's target is
+    compared after the least-squares offset and tilt between sheet and target are removed (``align``).
 
     ## Action Space
     ``Box(-1, 1, (4,), float32)`` by default: the fiber's endpoints (x0, y0, x1, y1), each mapped to the
@@ -66,15 +67,17 @@ class FiberSheetEnv(gym.Env):
     ``fibers_per_face`` (5), ``action_type`` (``"box"`` or ``"discrete"``), ``reward`` (``"final"`` or
     ``"delta"``), ``spec`` (the sheet: a ``SheetSpec``, a dict of its fields or the path of a JSON file of
     them; default the paper's), ``diameter`` (a shortcut for the spec's ``diameter_voxels``, 50 by default),
-    ``height_scale_m`` (0.025), ``device`` (``"cpu"``/``"cuda"``), ``relax`` (a ``RelaxConfig``),
-    ``render_mode`` (``None`` or ``"rgb_array"``).
+    ``align`` (``"auto"``: the literal Eq. 1 for ``"saddle"``, ``"monkey_saddle"`` and the distribution, whose
+    shapes are the simulator's own; ``"plane"`` for any other target, whose zero and tilt are arbitrary;
+    or ``None``/``"plane"`` to choose), ``height_scale_m`` (0.025), ``device`` (``"cpu"``/``"cuda"``),
+    ``relax`` (a ``RelaxConfig``), ``render_mode`` (``None`` or ``"rgb_array"``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
     def __init__(self, target="saddle", fibers_per_face: int = 5, action_type: str = "box", reward: str = "final",
                  diameter: int | None = None, height_scale_m: float = 0.025, device: str = "cpu",
-                 relax: RelaxConfig | None = None, render_mode: str | None = None, spec=None):
+                 relax: RelaxConfig | None = None, render_mode: str | None = None, spec=None, align="auto"):
         if not isinstance(fibers_per_face, int) or fibers_per_face < 1:
             raise ValueError(f"fibers_per_face must be a positive integer, got {fibers_per_face!r}")
         if action_type not in ("box", "discrete"):
@@ -83,6 +86,8 @@ class FiberSheetEnv(gym.Env):
             raise ValueError(f"reward must be 'final' or 'delta', got {reward!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if align not in ("auto", None, "plane"):
+            raise ValueError(f"align must be 'auto', None or 'plane', got {align!r}")
         if not height_scale_m > 0:
             raise ValueError(f"height_scale_m must be positive, got {height_scale_m!r}")
         # Not ``self.spec``: gymnasium.Env keeps its registration (EnvSpec) there.
@@ -120,6 +125,9 @@ class FiberSheetEnv(gym.Env):
             "target": grid_box(-10.0, 10.0), "top": grid_box(0.0, 1.0), "bottom": grid_box(0.0, 1.0),
             "remaining": spaces.Discrete(2 * fibers_per_face + 1),
         })
+        if align == "auto":
+            align = None if self.distribution is not None else alignment_for(target)
+        self.align = align
         self.target = self.fixed_target
         self._fibers = {"top": [], "bottom": []}
         self._error = np.nan
@@ -169,7 +177,7 @@ class FiberSheetEnv(gym.Env):
         if diverged:
             reward, error = DIVERGED_REWARD, np.inf
         else:
-            error = float(simulation_error(heights, self.target))
+            error = float(simulation_error(heights, self.target, align=self.align))
             reward = (self._error - error) if self.reward_mode == "delta" else -error
         self._error = error
         self._shape = None if diverged else heights
@@ -188,7 +196,8 @@ class FiberSheetEnv(gym.Env):
         self._error = self._flat_error() if self.reward_mode == "delta" else np.nan
 
     def _flat_error(self) -> float:
-        return float(simulation_error(_flat_top(self.spec_sheet, self.relax, self.device), self.target))
+        flat = _flat_top(self.spec_sheet, self.relax, self.device)
+        return float(simulation_error(flat, self.target, align=self.align))
 
     def observation(self) -> dict:
         scaled = np.clip(np.nan_to_num(self.target / self.height_scale_m), -10, 10)

@@ -108,7 +108,10 @@ def cmd_evolve(args) -> int:
     spec = sheet_spec(args, preset["diameter"])
     summary = evolve(args.out, args.target, method, spec, RelaxConfig(max_steps=args.max_steps),
                      _device(args.device), resume=args.resume, budget=args.budget)
-    print(f"best design: trial {summary['best_trial']}, simulation error {summary['best_error']:.2%} "
+    best = summary["designs"][summary["best_trial"]]
+    how = "" if "error_eq1" not in best else \
+        f" with the offset and tilt to the target removed (the literal Eq. 1: {best['error_eq1']:.2%})"
+    print(f"best design: trial {summary['best_trial']}, simulation error {summary['best_error']:.2%}{how} "
           f"after {summary['evaluations']} simulated sheets")
     print(f"results in {args.out}/ (best.json, heights.png, fibers.png, error.png, history.csv, tb/)")
     return 0

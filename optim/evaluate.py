@@ -30,11 +30,18 @@ class Scores:
 
 
 class Evaluator:
-    """Simulates genomes against one target; counts every sheet it simulates."""
+    """Simulates genomes against one target; counts every sheet it simulates.
+
+    align: how ``simulation_error`` scores them: None, the paper's literal Eq. 1 (for its named targets), or
+    "plane", with the least-squares offset and tilt between sheet and target removed (for a user's target;
+    ``sim.targets.alignment_for`` picks).
+    """
 
     def __init__(self, target: np.ndarray, spec: SheetSpec, config: RelaxConfig = RelaxConfig(),
-                 device: str = "cpu"):
+                 device: str = "cpu", align: str | None = None):
+        simulation_error(target, target, align=align)  # a bad align, or a target it cannot score, fails here
         self.target = target
+        self.align = align
         self.spec = spec
         self.config = config
         self.device = device
@@ -64,5 +71,5 @@ class Evaluator:
         errors = np.full(len(genomes), np.inf)
         ok = ~result.diverged
         if ok.any():
-            errors[ok] = simulation_error(result.top[ok], self.target)
+            errors[ok] = simulation_error(result.top[ok], self.target, align=self.align)
         return Scores(errors, result.top, result.converged, result.diverged)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from sim import RelaxConfig, SheetSpec
+from sim.targets import alignment_for, scoring
 
 
 class PolicyError(ValueError):
@@ -81,6 +82,7 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
           num_envs: int = 8, resume: bool = False, checkpoint_every: int = 64, progress: bool = True) -> dict:
     """Train ``seeds`` policies (seed 0..seeds-1), each on ``budget`` simulated sheets; returns a best.json summary."""
     from envs.sb3 import SB3VecEnv
+    from envs.targets import TargetDistribution
 
     out = Path(out)
     if budget < 1:
@@ -89,8 +91,12 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     cls = _algo(algo)
     out.mkdir(parents=True, exist_ok=True)
+    # As the env picks it: the distribution's shapes are the simulator's own, scored by the literal Eq. 1.
+    drawn = isinstance(target, TargetDistribution) or (isinstance(target, str) and target == "distribution")
+    align = None if drawn else alignment_for(target)
     meta = {"algo": algo, "target": str(target), "fibers_per_face": fibers_per_face,
-            "diameter_voxels": spec.diameter_voxels, "sheet": spec.to_dict(), "budget": budget, "seeds": seeds}
+            "diameter_voxels": spec.diameter_voxels, "sheet": spec.to_dict(), "budget": budget, "seeds": seeds,
+            "scoring": scoring(align)}
     (out / "config.json").write_text(json.dumps(meta, indent=1))
     designs, history = [], []
     steps_per_episode = 2 * fibers_per_face
@@ -132,7 +138,8 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
     (out / "history.json").write_text(json.dumps(history))
     best = int(np.argmin([d["error"] for d in designs]))
     summary = {"method": algo, "best_trial": best, "best_error": designs[best]["error"],
-               "evaluations": int(sum(1 for _ in history)), "designs": designs}
+               "evaluations": int(sum(1 for _ in history)), "designs": designs, "align": align,
+               "sheet": spec.to_dict()}
     (out / "best.json").write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -174,5 +181,11 @@ def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = Rel
     action, _ = model.predict(obs, deterministic=True)
     design_s = time.perf_counter() - t0
     obs, reward, terminated, _, info = env.step(action)
-    return {"error": info["error"], "design": info["design"], "design_s": design_s,
-            "total_s": time.perf_counter() - t0, "converged": info["converged"]}
+    out = {"error": info["error"], "design": info["design"], "design_s": design_s,
+           "total_s": time.perf_counter() - t0, "converged": info["converged"], "align": env.align,
+           "sheet": env.spec_sheet.to_dict()}
+    if env.align is not None and env._shape is not None:  # a user's target: the literal Eq. 1 beside it
+        from sim.metrics import simulation_error
+
+        out["error_eq1"] = float(simulation_error(env._shape, env.target))
+    return out

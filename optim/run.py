@@ -24,7 +24,8 @@ import numpy as np
 
 from sim import RelaxConfig, SheetSpec
 from sim.fibers import fiber_mask
-from sim.targets import load_target
+from sim.metrics import simulation_error
+from sim.targets import alignment_for, load_target, scoring
 
 from . import plots
 from .evaluate import Evaluator, genome_to_pattern
@@ -65,6 +66,8 @@ def read_config(run: Path) -> dict:
     config = json.loads((Path(run) / "config.json").read_text())
     if "search" not in config and "ga" in config:
         config["search"] = config.pop("ga")
+    # Before "scoring" was written, every target was scored by the literal Eq. 1.
+    config.setdefault("scoring", scoring(None))
     return config
 
 
@@ -86,20 +89,26 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
     out = Path(out)
     checkpoint = out / "checkpoint.pkl"
     # The optimizer's settings are under "search" (runs before 0.2 called them "ga", whatever the method).
+    align = alignment_for(target)
     settings = {"method": method.name, "target": str(target), "sheet": spec.to_dict(), "search": ga.to_dict(),
-                "relax": relax.to_dict(), "budget": budget, "device": device, "version": package_version()}
+                "relax": relax.to_dict(), "budget": budget, "scoring": scoring(align), "device": device,
+                "version": package_version()}
     if resume:
         if not checkpoint.exists():
             raise RunError(f"{out}: nothing to resume (no checkpoint.pkl); start without --resume")
         saved = read_config(out)
-        diff = [k for k in ("method", "target", "sheet", "search", "relax", "budget") if saved.get(k) != settings[k]]
+        diff = [k for k in ("method", "target", "sheet", "search", "relax", "budget", "scoring")
+                if saved.get(k) != settings[k]]
         if diff:
-            raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started with")
+            hint = ("; this version scores a user's target with the offset and tilt between sheet and target "
+                    "removed, so a run begun before it cannot go on: start a new one") if "scoring" in diff else ""
+            raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started "
+                           f"with{hint}")
     elif out.exists() and any(out.iterdir()):
         raise RunError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
 
     target_map = load_target(target, spec, relax, device)  # validated before anything is written
-    evaluator = Evaluator(target_map, spec, relax, device)
+    evaluator = Evaluator(target_map, spec, relax, device, align=align)
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         _write_json(out / "config.json", settings)
@@ -156,12 +165,12 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
             bar.update(1)
             bar.set_postfix(best=f"{best_error():.2%}")
     writer.close()
-    summary = write_results(out, state, target_map, spec, ga, method)
+    summary = write_results(out, state, target_map, spec, ga, method, align)
     _write_json(out / "status.json", {"state": "complete", "generations": ga.generations})
     return summary
 
 
-def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method) -> dict:
+def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method, align=None) -> dict:
     _write_json(out / "history.json", state.history)
     with open(out / "history.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(state.history[0]))
@@ -173,10 +182,14 @@ def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method) -> 
     for t, (b, pattern) in enumerate(zip(best, patterns)):
         effective = {face: sum(1 for f in getattr(pattern, face) if fiber_mask(f, spec.diameter_voxels).any())
                      for face in ("top", "bottom")}
-        designs.append({"trial": t, "error": b["error"], **pattern.to_dict(), "fibers_on_disc": effective})
+        design = {"trial": t, "error": b["error"], **pattern.to_dict(), "fibers_on_disc": effective}
+        if align is not None and np.isfinite(b["error"]):  # a user's target: the literal Eq. 1 beside it
+            design["error_eq1"] = float(simulation_error(b["top"], target_map))
+        designs.append(design)
     overall = int(np.argmin([d["error"] for d in designs]))
     summary = {"method": method.name, "best_trial": overall, "best_error": designs[overall]["error"],
-               "evaluations": state.evaluations, "generations": state.generation + 1, "designs": designs}
+               "evaluations": state.evaluations, "generations": state.generation + 1, "designs": designs,
+               "align": align, "sheet": spec.to_dict()}
     front = getattr(method, "front", lambda s: None)(state)
     if front is not None:
         summary["pareto_fronts"] = front

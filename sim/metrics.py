@@ -12,22 +12,56 @@ def _baseline(u, like):
     return np.zeros_like(like) if u is None else np.broadcast_to(np.asarray(u, dtype=np.float64), like.shape)
 
 
-def simulation_error(s, t, u=None) -> np.ndarray | float:
+ALIGNMENTS = (None, "plane")
+
+
+def plane_basis(n: int, inside: np.ndarray) -> np.ndarray:
+    """(m, 3): the columns 1, x, y at the m voxels ``inside`` (x, y in voxels from the disc centre)."""
+    c = (n - 1) / 2.0
+    i, j = np.nonzero(inside)
+    return np.stack([np.ones(len(i)), i - c, j - c], axis=1)
+
+
+def remove_plane(values: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """values (..., m) less their least-squares plane a + b x + c y (basis from ``plane_basis``)."""
+    coef = values @ np.linalg.pinv(basis).T  # (..., 3)
+    return values - coef @ basis.T
+
+
+def simulation_error(s, t, u=None, align: str | None = None) -> np.ndarray | float:
     """Eq. 1: sum |s - t| / sum |t - u| over the disc voxels.
 
     s: simulated heights (n, n) or a batch (B, n, n); t: target heights (n, n); u: uninflated baseline
     (n, n), zero by default since heights are displacements from the uninflated sheet. Voxels where the
     target is NaN (outside the disc) are left out. Returns a float, or (B,) for a batch.
+
+    align: None for the paper's literal Eq. 1, which the paper's own targets (the saddle and the monkey
+    saddle, made on the simulator's frame) are scored by. "plane" for a user's target (a function, a
+    height map, a scan), whose zero and tilt are arbitrary: the least-squares plane a + b x + c y of
+    s - t is removed before the sum, and the denominator uses t - u less its own least-squares plane, so
+    the error is the same whatever plane is added to the target or to the sheet.
     """
+    if align not in ALIGNMENTS:
+        raise ValueError(f"simulation_error: align must be None (the paper's Eq. 1) or 'plane', got {align!r}")
     s = np.asarray(s, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
     if t.ndim != 2 or s.shape[-2:] != t.shape:
         raise ValueError(f"simulation_error: shapes differ: simulated {s.shape}, target {t.shape}")
     inside = np.isfinite(t)
-    denom = np.abs(t - _baseline(u, t))[inside].sum()
+    relief = (t - _baseline(u, t))[inside]
+    diff = (s - t)[..., inside]
+    if align == "plane":
+        raw = np.abs(relief).sum()
+        basis = plane_basis(t.shape[0], inside)
+        relief, diff = remove_plane(relief, basis), remove_plane(diff, basis)
+        # What is left of a plane is rounding, not relief.
+        if not np.abs(relief).sum() > 1e-9 * raw:
+            raise ValueError("simulation_error: the target is a plane; nothing is left to score once its offset "
+                             "and tilt are removed")
+    denom = np.abs(relief).sum()
     if not denom > 0:
         raise ValueError("simulation_error: the target does not differ from the baseline (zero denominator)")
-    err = np.abs(s - t)[..., inside].sum(axis=-1) / denom
+    err = np.abs(diff).sum(axis=-1) / denom
     return float(err) if np.ndim(err) == 0 else err
 
 

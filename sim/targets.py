@@ -14,6 +14,22 @@ from .spec import RelaxConfig, SheetSpec
 NAMES = ("saddle", "monkey_saddle")
 
 
+def alignment_for(target) -> str | None:
+    """How ``simulation_error`` scores a sheet against ``target``: None (the paper's literal Eq. 1) for the
+    paper's named targets, which live in the simulator's own frame; "plane" for a user's target (a .npy, an
+    array, a function), whose zero and tilt are arbitrary and are removed before scoring."""
+    return None if isinstance(target, str) and target in NAMES else "plane"
+
+
+def scoring(align: str | None) -> dict:
+    """What a run folder's config.json says about how its errors were computed."""
+    if align is None:
+        return {"align": None, "error": "the paper's Eq. 1 as written: sum |s - t| / sum |t|"}
+    return {"align": align, "error": "Eq. 1 after removing the least-squares offset and tilt (a + b x + c y) "
+                                     "between sheet and target, and the target's own from the denominator; "
+                                     "best.json's error_eq1 is the literal Eq. 1"}
+
+
 class TargetError(ValueError):
     """A target that cannot be used; the message says what is wrong with it."""
 

@@ -91,6 +91,29 @@ def test_bad_targets_are_clear_errors():
         FiberSheetEnv(target=bad, **SMALL)
 
 
+def test_a_users_target_is_scored_without_its_offset_and_tilt():
+    from sim import FiberPattern, simulate
+    from sim.targets import unit_coords
+
+    design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
+    shape = simulate(design, spec=SheetSpec(diameter_voxels=15)).top[0]
+    x, y = unit_coords(15)
+    target = shape - 4e-3 + 1e-3 * x + 2e-3 * y  # its own zero and tilt, as a scan would have
+    env = FiberSheetEnv(target=target, fibers_per_face=1, action_type="discrete", **SMALL)
+    assert env.align == "plane" and FiberSheetEnv(**SMALL).align is None  # the paper's saddle: Eq. 1 as written
+    assert FiberSheetEnv(target="distribution", **SMALL).align is None
+    env.reset(seed=0)
+    env.step(np.array([0, 7, 14, 7]))
+    _, reward, term, _, info = env.step(np.array([7, 0, 7, 14]))
+    assert term and reward == pytest.approx(0.0, abs=1e-6) and info["error"] == pytest.approx(0.0, abs=1e-6)
+    literal = FiberSheetEnv(target=target, fibers_per_face=1, action_type="discrete", align=None, **SMALL)
+    literal.reset(seed=0)
+    literal.step(np.array([0, 7, 14, 7]))
+    assert literal.step(np.array([7, 0, 7, 14]))[1] < -0.5  # the offset alone costs more than half
+    with pytest.raises(ValueError, match="align must be"):
+        FiberSheetEnv(align="tilt", **SMALL)
+
+
 def test_same_seed_same_rollout_and_pickle_round_trip():
     env = FiberSheetEnv(target="distribution", **SMALL)
     actions = [np.random.default_rng(1).uniform(-1, 1, 4).astype(np.float32) for _ in range(10)]

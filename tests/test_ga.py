@@ -166,6 +166,7 @@ def test_quick_preset_writes_the_whole_run_folder(tmp_path):
     config = json.loads((out / "config.json").read_text())
     assert config["search"]["population"] == 10 and "ga" not in config
     assert config["sheet"]["diameter_voxels"] == 25 and config["device"] == "cpu"
+    assert config["scoring"]["align"] is None  # the paper's saddle: Eq. 1 as written
     assert json.loads((out / "status.json").read_text())["state"] == "complete"
     best = json.loads((out / "best.json").read_text())
     assert len(best["designs"]) == 1 and len(best["designs"][0]["top"]) == 5
@@ -253,3 +254,25 @@ def test_a_run_folder_of_before_the_search_key_still_resumes(tmp_path):
     assert again["designs"] == first["designs"]
     with pytest.raises(RunError, match="different settings \\(search\\)"):
         evolve(out, "saddle", GA(GAConfig(**{**settings, "population": 3})), TINY, resume=True, progress=False)
+
+
+def test_a_users_target_is_scored_with_offset_and_tilt_removed_and_both_errors_reported(tmp_path):
+    from sim.targets import unit_coords
+
+    x, y = unit_coords(15)
+    target = saddle(TINY) + 5e-3 + 2e-3 * x  # the saddle with a zero and a tilt of its own
+    path = tmp_path / "shifted.npy"
+    np.save(path, target)
+    out = tmp_path / "run"
+    proc = cli("evolve", "--target", str(path), "--diameter", "15", "--population", "4", "--generations", "2",
+               "--trials", "1", "--fibers-per-face", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "offset and tilt to the target removed" in proc.stdout and "literal Eq. 1" in proc.stdout
+    assert json.loads((out / "config.json").read_text())["scoring"]["align"] == "plane"
+    best = json.loads((out / "best.json").read_text())
+    assert best["align"] == "plane" and best["sheet"]["diameter_voxels"] == 15
+    top = np.load(out / "best_heights.npz")["heights"][0]
+    design = best["designs"][0]
+    assert design["error"] == pytest.approx(simulation_error(top, target, align="plane"))
+    assert design["error_eq1"] == pytest.approx(simulation_error(top, target))
+    assert abs(design["error_eq1"] - design["error"]) > 0.01  # the two measures differ here

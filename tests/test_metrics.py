@@ -22,6 +22,42 @@ def test_simulation_error_is_eq1():
     np.testing.assert_allclose(simulation_error(batch, t), [0.25, 0.0])
 
 
+def test_plane_alignment_ignores_a_user_targets_offset_and_tilt():
+    n = 25
+    x, y = (np.meshgrid(np.arange(n), np.arange(n), indexing="ij") - np.float64(12)) / 12
+    sheet = disc(n, 0.0) + 4e-3 * x * y - 1e-3 * x**2
+    other = disc(n, 0.0) + 3e-3 * x * y
+    for target in (sheet - 1.84e-3, sheet + 2e-3 + 1e-3 * x - 5e-4 * y):
+        # The literal Eq. 1 charges the offset as if it were shape; aligned, the same shape scores 0.
+        assert simulation_error(sheet, target) > 0.5
+        assert simulation_error(sheet, target, align="plane") == pytest.approx(0.0, abs=1e-9)
+        # Any plane added to the target leaves the aligned error of another shape where it was.
+        assert simulation_error(other, target, align="plane") == pytest.approx(
+            simulation_error(other, sheet, align="plane"), rel=1e-9)
+    batch = np.stack([sheet, other, sheet + 7e-3])
+    aligned = simulation_error(batch, sheet - 1e-3 * y, align="plane")
+    assert aligned.shape == (3,) and aligned[0] == pytest.approx(0) and aligned[2] == pytest.approx(0)
+    assert aligned[1] == pytest.approx(simulation_error(other, sheet, align="plane"))
+    with pytest.raises(ValueError, match="target is a plane"):
+        simulation_error(sheet, disc(n, 0.0) + 1e-3 + 2e-3 * x, align="plane")
+    with pytest.raises(ValueError, match="align must be"):
+        simulation_error(sheet, sheet, align="tilt")
+
+
+def test_the_literal_eq1_still_gives_the_papers_saddle_numbers(small_batch):
+    # The paper's targets keep Eq. 1 as written: the hand design scores 0 % on its own shape, and the
+    # sheet without fibers scores sum|flat - saddle| / sum|saddle|, offset included.
+    from sim.targets import saddle
+
+    idx, result = small_batch
+    target = saddle(SheetSpec(diameter_voxels=25))
+    flat = result.top[idx["none"]]
+    inside = np.isfinite(target)
+    assert simulation_error(result.top[idx["saddle"]], target) == pytest.approx(0.0, abs=1e-12)
+    assert simulation_error(flat, target) == pytest.approx(
+        np.abs(flat - target)[inside].sum() / np.abs(target)[inside].sum(), rel=1e-12)
+
+
 def test_simulation_error_rejects_bad_shapes_and_flat_targets():
     with pytest.raises(ValueError, match="shapes differ"):
         simulation_error(np.zeros((25, 25)), np.ones((50, 50)))
