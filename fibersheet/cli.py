@@ -46,16 +46,38 @@ def sheet_spec(args, default_diameter: int):
     return spec
 
 
+def read_design(args, path=None):
+    """The design file of a command and the sheet it was made for (or the one asked for), said to the user."""
+    from sim.designs import read_design_file
+
+    found = read_design_file(path or args.design, args.spec, args.diameter, names=("--diameter", "--spec"))
+    sheet = found.sheet
+    print(f"sheet: {sheet.diameter_voxels} voxels of {sheet.voxel_size_m * 1e3:g} mm "
+          f"({sheet.diameter_voxels * sheet.voxel_size_m * 1e3:.0f} mm across), from {found.source}")
+    return found
+
+
+def warn_fibers(pattern, n: int, what: str, first: int = 0) -> None:
+    """A warning for each fiber that cannot act as one (zero length, off the disc)."""
+    from sim.fibers import fiber_warnings
+
+    problems = fiber_warnings(pattern, n, first)
+    count = len(pattern.top) + len(pattern.bottom)
+    if problems:
+        print(f"warning: {what}: {len(problems)} of its {count} fibers do nothing a fiber should:", file=sys.stderr)
+        for line in problems:
+            print(f"warning:   {line}", file=sys.stderr)
+
+
 def cmd_simulate(args) -> int:
     from tqdm import tqdm
 
-    from sim.fibers import load_designs
     from sim.plot import save_heights
     from sim.simulate import simulate
     from sim.spec import RelaxConfig
 
-    spec = sheet_spec(args, 50)
-    designs = load_designs(args.design, spec.diameter_voxels)
+    found = read_design(args)
+    spec, designs = found.sheet, found.designs
     config = RelaxConfig(max_steps=args.max_steps)
     device = _device(args.device)
     with tqdm(total=config.max_steps, desc=f"simulating {len(designs)} sheet(s)", unit="step") as bar:
@@ -135,7 +157,7 @@ def cmd_capture(args) -> int:
     from hardware.capture import CameraError
     from hardware.pipeline import run_capture
 
-    spec = sheet_spec(args, 50)
+    spec = read_design(args).sheet
     try:
         report = run_capture(args.out, args.design, args.baseline, args.inflated, live=args.live, trial=args.trial,
                              spec=spec, device=_device(args.device))
@@ -150,18 +172,22 @@ def cmd_capture(args) -> int:
 
 def cmd_template(args) -> int:
     from hardware.template import write_pdf, write_svg
-    from sim.fibers import load_designs
 
-    spec = sheet_spec(args, 50)
-    designs = load_designs(args.design, spec.diameter_voxels)
-    if not 0 <= args.index < len(designs):
-        print(f"error: {args.design} holds {len(designs)} design(s); there is no design {args.index}", file=sys.stderr)
+    found = read_design(args)
+    spec, designs = found.sheet, found.designs
+    index = found.best if args.index is None else args.index
+    if not 0 <= index < len(designs):
+        print(f"error: {args.design} holds {len(designs)} design(s); there is no design {index}", file=sys.stderr)
         return 2
-    segs = write_svg(args.out, designs[args.index], spec)
+    chosen = "its best" if args.index is None and len(designs) > 1 else "design"
+    print(f"{args.design}: {chosen} {index} of {len(designs)}")
+    # Numbered from 1, as the template labels its fibers.
+    warn_fibers(designs[index], spec.diameter_voxels, f"design {index}", first=1)
+    segs = write_svg(args.out, designs[index], spec)
     print(f"wrote {args.out}: {len(segs)} fibers, print at 100 % scale")
     if args.pdf:
         pdf = args.out.with_suffix(".pdf")
-        write_pdf(pdf, designs[args.index], spec)
+        write_pdf(pdf, designs[index], spec)
         print(f"wrote {pdf}")
     return 0
 
@@ -183,13 +209,23 @@ def cmd_design(args) -> int:
     import json
 
     from optim.rl import design
+    from sim.fibers import FiberPattern
 
     result = design(args.policy, args.target, device=_device(args.device))
-    print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%} "
+    how = "" if "error_eq1" not in result else \
+        f" with the offset and tilt to the target removed (the literal Eq. 1: {result['error_eq1']:.2%})"
+    print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%}{how} "
           f"({result['total_s']:.2f} s with the simulation)")
+    n = result["sheet"]["diameter_voxels"]
+    warn_fibers(FiberPattern.from_dict(result["design"], n), n, "the policy's design")
+    # The sheet goes with the fibers, so simulate, template and capture take the right one.
+    keep = {k: result[k] for k in ("error", "error_eq1", "sheet") if k in result}
+    text = json.dumps({**result["design"], **keep}, indent=1)
     if args.out:
-        args.out.write_text(json.dumps({**result["design"], "error": result["error"]}, indent=1))
+        args.out.write_text(text)
         print(f"wrote {args.out}")
+    else:
+        print(text)
     return 0
 
 
@@ -256,9 +292,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_capture)
 
     t = sub.add_parser("template", help="a printable 1:1 SVG template of a design's fibers")
-    t.add_argument("design", type=Path)
+    t.add_argument("design", type=Path, help="DESIGN.json: a pattern, a list of them, or a run's best.json")
     t.add_argument("--out", type=Path, required=True, help="the .svg to write")
-    t.add_argument("--index", type=int, default=0, help="which design of the file (default 0)")
+    t.add_argument("--index", "--trial", type=int, help="which design of the file (default: a best.json's best "
+                                                        "trial, else the first)")
     t.add_argument("--pdf", action="store_true", help="also write a PDF beside it")
     add_sheet_options(t, 50)
     t.set_defaults(func=cmd_template)

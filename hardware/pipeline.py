@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sim import SheetSpec, simulate  # noqa: E402
-from sim.fibers import load_designs  # noqa: E402
+from sim.designs import read_design_file  # noqa: E402
 from sim.grid import marker_centres_m  # noqa: E402
 from sim.metrics import marker_heights, transfer_error  # noqa: E402
 
@@ -36,12 +36,14 @@ def transfer(real: MarkerHeights, simulated_top: np.ndarray, spec: SheetSpec) ->
 
 
 def run_capture(out: Path, design_path: Path, baseline=None, inflated=None, live: bool = False, trial=None,
-                spec: SheetSpec = SheetSpec(), device: str = "cpu", wait=input) -> dict:
+                spec: SheetSpec | None = None, device: str = "cpu", wait=input) -> dict:
+    """spec: the sheet; None takes the one the design file was made for (or the default for a bare pattern),
+    and one that contradicts the file's is an error (``sim.designs``)."""
     out = Path(out)
-    designs = load_designs(design_path, spec.diameter_voxels)
+    found = read_design_file(design_path, spec)
+    designs, spec = found.designs, found.sheet
     if trial is None:
-        data = json.loads(Path(design_path).read_text())
-        trial = int(data.get("best_trial", 0)) if isinstance(data, dict) else 0
+        trial = found.best
     if not 0 <= trial < len(designs):
         raise ValueError(f"{design_path} holds {len(designs)} design(s); there is no design {trial}")
     if live:

@@ -21,7 +21,7 @@ from .grid import disc_mask
 
 FACES = ("top", "bottom")
 # Keys a design may carry beside its fibers (as in best.json); anything else is a typo worth reporting.
-METADATA_KEYS = {"name", "error", "trial", "fibers_on_disc"}
+METADATA_KEYS = {"name", "error", "error_eq1", "trial", "fibers_on_disc", "train_wall_s", "sheet", "align"}
 Fiber = tuple[int, int, int, int]
 
 
@@ -131,6 +131,19 @@ class FiberPattern:
     def swapped(self) -> FiberPattern:
         """Top fibers moved to the bottom face and bottom fibers to the top."""
         return FiberPattern(self.bottom, self.top)
+
+
+def fiber_warnings(pattern: FiberPattern, n: int = 50, first: int = 0) -> list[str]:
+    """What is wrong with fibers that cannot act as fibers: a zero-length one (one voxel, as a policy that
+    has learned nothing may place) and one that misses the disc. Numbered from ``first``."""
+    out = []
+    for face in FACES:
+        for k, f in enumerate(getattr(pattern, face), start=first):
+            if f[0] == f[2] and f[1] == f[3]:
+                out.append(f"{face} fiber {k} {list(f)} has zero length: a single voxel, not a fiber")
+            elif not fiber_mask(f, n).any():
+                out.append(f"{face} fiber {k} {list(f)} misses the {n}-voxel disc and changes nothing")
+    return out
 
 
 def design_list(designs) -> list:

@@ -64,3 +64,74 @@ def test_python_m_fibersheet_is_the_command():
     assert proc.returncode == 0 and "usage: fibersheet" in proc.stdout
     for command in ("simulate", "evolve", "compare", "capture", "template", "train", "design", "report"):
         assert command in proc.stdout
+
+
+def fake_run(folder, n=15, best_trial=1, sheet_in_best=False):
+    """A run folder as evolve writes it, for an n-voxel sheet: two trials, config.json beside best.json."""
+    from sim import SheetSpec
+
+    folder.mkdir()
+    sheet = SheetSpec(diameter_voxels=n).to_dict()
+    designs = [{"trial": 0, "error": 0.5, "top": [[0, 2, n - 1, 2]], "bottom": []},
+               {"trial": 1, "error": 0.2, "top": [[0, 3, n - 1, n - 4]], "bottom": [[3, 0, 3, n - 1]]}]
+    best = {"method": "ga", "best_trial": best_trial, "best_error": 0.2, "evaluations": 8, "designs": designs}
+    if sheet_in_best:
+        best["sheet"] = sheet
+    (folder / "best.json").write_text(json.dumps(best))
+    (folder / "config.json").write_text(json.dumps({"method": "ga", "target": "saddle", "sheet": sheet}))
+    return folder / "best.json"
+
+
+def test_commands_take_the_sheet_a_design_was_made_for(tmp_path):
+    best = fake_run(tmp_path / "run")
+    out = tmp_path / "r.npz"
+    proc = run("simulate", str(best), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "sheet: 15 voxels" in proc.stdout and "config.json" in proc.stdout
+    assert np.load(out)["heights"].shape == (2, 3, 15, 15)
+    for command in (["simulate", str(best)], ["template", str(best), "--out", str(tmp_path / "t.svg")],
+                    ["capture", "--live", "--design", str(best), "--out", str(tmp_path / "cap")]):
+        proc = run(*command, "--diameter", "50")
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr
+        assert "made for a 15-voxel sheet" in proc.stderr and "--diameter 50 contradicts it" in proc.stderr
+    soft = tmp_path / "soft.json"
+    soft.write_text(json.dumps({"passive_modulus_pa": 50_000.0}))
+    proc = run("simulate", str(best), "--spec", str(soft))
+    assert proc.returncode == 2 and "passive_modulus_pa 50000.0 (the design's: 68900.0)" in proc.stderr
+    same = tmp_path / "same.json"
+    same.write_text(json.dumps({"diameter_voxels": 15}))
+    assert run("simulate", str(best), "--spec", str(same), "--diameter", "15").returncode == 0
+    # The sheet travels in best.json itself too, without a config.json beside it.
+    own = fake_run(tmp_path / "own", n=13, sheet_in_best=True)
+    (tmp_path / "own" / "config.json").unlink()
+    proc = run("simulate", str(own))
+    assert proc.returncode == 0 and "sheet: 13 voxels" in proc.stdout
+    # A bare pattern says nothing of its sheet: its endpoints must fit the one it is given.
+    bare = tmp_path / "bare.json"
+    bare.write_text(json.dumps({"top": [[0, 3, 24, 20]], "bottom": []}))
+    proc = run("simulate", str(bare), "--diameter", "15")
+    assert proc.returncode == 2 and "off the 15x15 grid" in proc.stderr and "--diameter or --spec" in proc.stderr
+
+
+def test_template_prints_the_best_trial_and_flags_fibers_that_do_nothing(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    best = fake_run(tmp_path / "run")
+    svg = tmp_path / "t.svg"
+    proc = run("template", str(best), "--out", str(svg))
+    assert proc.returncode == 0, proc.stderr
+    assert "its best 1 of 2" in proc.stdout and "warning" not in proc.stderr
+    root = ET.parse(svg).getroot()
+    ns = {"s": "http://www.w3.org/2000/svg"}
+    discs = root.findall("s:circle[@class='disc']", ns)
+    assert float(discs[0].get("r")) * 2 == np.float64(15 * 2.8)  # the run's 15-voxel disc, not 50
+    assert len(root.findall("s:line[@class='fiber']", ns)) == 2  # trial 1's two fibers
+    assert run("template", str(best), "--out", str(svg), "--index", "0").returncode == 0
+    assert len(ET.parse(svg).getroot().findall("s:line[@class='fiber']", ns)) == 1
+    # A policy that learned nothing: ten one-voxel fibers, and one fiber off the disc.
+    idle = tmp_path / "idle.json"
+    idle.write_text(json.dumps({"top": [[7, 7, 7, 7]] * 5, "bottom": [[7, 7, 7, 7]] * 4 + [[0, 0, 1, 0]]}))
+    proc = run("template", str(idle), "--diameter", "15", "--out", str(svg))
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr
+    assert "10 of its 10 fibers do nothing" in proc.stderr
+    assert proc.stderr.count("has zero length") == 9 and "bottom fiber 5 [0, 0, 1, 0] misses" in proc.stderr

@@ -103,3 +103,26 @@ def test_fibers_outside_the_disc_are_clipped():
     corner = FiberPattern(top=((0, 0, 3, 0),))  # all four points lie outside the disc
     assert corner.mask("top").sum() == 0
     assert (material_map(corner, 50)[2] != 3).all()
+
+
+def test_a_design_file_knows_its_sheet(tmp_path):
+    from sim import SheetSpec
+    from sim.designs import read_design_file
+
+    one = tmp_path / "design.json"  # as `fibersheet design --out` writes it
+    one.write_text(json.dumps({**hand_saddle(25).to_dict(), "error": 0.1, "sheet": SheetSpec(diameter_voxels=25)
+                               .to_dict()}))
+    found = read_design_file(one)
+    assert found.recorded and found.sheet.diameter_voxels == 25 and found.designs == [hand_saddle(25)]
+    assert read_design_file(one, {"active_growth": 0.3}, 25).sheet == SheetSpec(diameter_voxels=25)
+    with pytest.raises(DesignError, match="active_growth 0.2 \\(the design's: 0.3\\)"):
+        read_design_file(one, {"active_growth": 0.2})
+    with pytest.raises(DesignError, match="made for a 25-voxel sheet .* diameter 50 contradicts it"):
+        read_design_file(one, diameter=50)
+    bare = tmp_path / "bare.json"
+    bare.write_text(json.dumps(hand_saddle(25).to_dict()))
+    found = read_design_file(bare)
+    assert not found.recorded and found.sheet == SheetSpec() and "does not say" in found.source
+    assert read_design_file(bare, diameter=25).sheet.diameter_voxels == 25
+    with pytest.raises(DesignError, match="is a folder"):
+        read_design_file(tmp_path)

@@ -113,6 +113,15 @@ def test_ppo_trains_through_the_cli_and_design_loads_it(tmp_path):
     assert "design in" in proc.stdout and "simulated error" in proc.stdout
     design = json.loads(design_json.read_text())
     assert len(design["top"]) == 5 and len(design["bottom"]) == 5 and design["error"] > 0
+    assert design["sheet"]["diameter_voxels"] == 15
+    # Without --out the design is printed; either file then takes the policy's 15-voxel sheet by itself.
+    proc = cli("design", "--policy", str(out / "model_seed0.zip"), "--target", "monkey_saddle")
+    assert proc.returncode == 0, proc.stderr
+    printed = json.loads(proc.stdout[proc.stdout.index("{"):])
+    assert printed["top"] == design["top"] and printed["sheet"] == design["sheet"]
+    for path in (design_json, out / "best.json"):
+        proc = cli("simulate", str(path))
+        assert proc.returncode == 0 and "sheet: 15 voxels" in proc.stdout, proc.stderr
     # A policy for the 15-voxel sheet does not fit the 50-voxel env: a clear error.
     wrong = tmp_path / "other"
     wrong.mkdir()
