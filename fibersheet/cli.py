@@ -142,11 +142,7 @@ def cmd_evolve(args) -> int:
 def cmd_report(args) -> int:
     from optim.report import report
 
-    for run in args.runs:
-        if not (run / "best.json").exists() or not (run / "config.json").exists():
-            print(f"error: {run} is not a finished run folder (no best.json/config.json)", file=sys.stderr)
-            return 2
-    text = report(args.runs)
+    text = report(args.runs)  # a ReportError (a ValueError) names every folder it cannot read
     print(text)
     args.out.write_text(text)
     print(f"wrote {args.out}")
@@ -276,7 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_evolve)
 
     r = sub.add_parser("report", help="the paper's Tables I-III for finished run folders")
-    r.add_argument("runs", type=Path, nargs="+", help="run folders written by evolve")
+    r.add_argument("runs", type=Path, nargs="+",
+                   help="run folders written by evolve or train, or a compare folder (each of its runs)")
     r.add_argument("--out", type=Path, default=Path("report.md"), help="where to write the report (report.md)")
     r.set_defaults(func=cmd_report)
 
@@ -340,3 +337,8 @@ def main(argv=None) -> int:
     except ValueError as exc:  # every bad setting or input (DesignError, TargetError, RunError, ...): no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `fibersheet report RUN | head` closed the pipe early: not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0

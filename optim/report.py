@@ -58,30 +58,125 @@ def _table(matrix, fmt="{:.1f}"):
     return rows
 
 
+class ReportError(ValueError):
+    """Run folders that the report cannot read; the message names each one and says why."""
+
+
+# The paper's protocol (§II.D, §III): what its Tables I-III were made with.
+PROTOCOL = {"method": "ga", "population": 20, "generations": 120, "trials": 3, "diameter_voxels": 50}
+
+
+def read_run(run: Path) -> dict:
+    """One finished run folder of evolve or train, in the report's terms; a ReportError says why not."""
+    from sim import SheetSpec
+
+    if not run.is_dir():
+        raise ReportError(f"{run}: not a finished run folder (no such folder)")
+    missing = [name for name in ("config.json", "best.json") if not (run / name).is_file()]
+    if missing:
+        raise ReportError(f"{run}: not a finished run folder (no {' or '.join(missing)})")
+    try:
+        config, best = read_config(run), json.loads((run / "best.json").read_text())
+        designs = best["designs"]
+        sheet = config.get("sheet") or {"diameter_voxels": config["diameter_voxels"]}
+        spec = SheetSpec.from_dict(sheet)
+        if "algo" in config:  # fibersheet train: one policy per seed, every simulated sheet counted
+            search = {"method": config["algo"], "fibers_per_face": config["fibers_per_face"],
+                      "trials": config.get("seeds", len(designs)), "budget": config.get("budget")}
+        else:
+            search = {"method": config.get("method", "ga"), **config["search"]}
+        patterns = [FiberPattern.from_dict({f: d[f] for f in ("top", "bottom")}, spec.diameter_voxels)
+                    for d in designs]
+    except (KeyError, TypeError, ValueError) as exc:  # JSON that is not a run of ours
+        raise ReportError(f"{run}: cannot read its config.json/best.json as a run of evolve or train "
+                          f"({type(exc).__name__}: {exc})") from None
+    return {"run": run, "target": config["target"], "spec": spec, "search": search, "patterns": patterns,
+            "errors": [d["error"] for d in designs], "errors_eq1": [d.get("error_eq1") for d in designs],
+            "evaluations": best["evaluations"], "device": config.get("device", "cpu"),
+            "align": config["scoring"].get("align")}
+
+
+def expand(run_dirs) -> list[Path]:
+    """The run folders to report: a compare folder (compare.json) stands for each of its method folders."""
+    out = []
+    for run in map(Path, run_dirs):
+        if (run / "compare.json").is_file():
+            out += sorted(p.parent for p in run.glob("*/*/best.json"))
+        else:
+            out.append(run)
+    return out
+
+
+def protocol_gaps(info: dict) -> list[str]:
+    """How a run departs from the paper's protocol, each as 'what (paper: what)'; empty if it follows it."""
+    from sim import SheetSpec
+
+    s, n = info["search"], info["spec"].diameter_voxels
+    gaps = []
+    if s["method"] != PROTOCOL["method"]:
+        gaps.append(f"method {s['method']} (paper: its GA)")
+    for key, label in (("population", "population"), ("generations", "generations"), ("trials", "trials")):
+        if key in s and s[key] != PROTOCOL[key]:
+            gaps.append(f"{label} {s[key]} (paper: {PROTOCOL[key]})")
+    if n != PROTOCOL["diameter_voxels"]:
+        gaps.append(f"{n}-voxel sheet (paper: 50)")
+    if info["spec"] != SheetSpec(diameter_voxels=n):
+        gaps.append("other sheet settings than the paper's (see config.json)")
+    fibers = 7 if info["target"] == "monkey_saddle" else 5
+    if s["fibers_per_face"] != fibers:
+        gaps.append(f"{s['fibers_per_face']} fibers per face (paper: {fibers})")
+    return gaps
+
+
 def report(run_dirs, seed: int = 0) -> str:
+    runs, unreadable = [], []
+    for run in expand(run_dirs):
+        try:
+            runs.append(read_run(run))
+        except ReportError as exc:
+            unreadable.append(str(exc))
+    if unreadable:
+        raise ReportError("cannot report these folders:\n  " + "\n  ".join(unreadable))
     lines = ["# Reproduction report", ""]
     fibers_seen = set()
-    for run in map(Path, run_dirs):
-        config = read_config(run)
-        best = json.loads((run / "best.json").read_text())
-        target, n = config["target"], config["sheet"]["diameter_voxels"]
-        k = config["search"]["fibers_per_face"]
+    for info in runs:
+        run, target, n, s = info["run"], info["target"], info["spec"].diameter_voxels, info["search"]
+        k = s["fibers_per_face"]
         fibers_seen.add(k)
-        errors = [d["error"] for d in best["designs"]]
+        errors = info["errors"]
         paper = PAPER.get(target, {})
+        gaps = protocol_gaps(info)
+        if "population" in s:
+            how = f"population {s['population']}, {s['generations']} generations"
+        else:
+            how = f"{s['method']} policies, {s.get('budget')} simulated sheets per seed"
         lines += [f"## {target} ({run})", "",
-                  f"{len(errors)} trial(s), population {config['search']['population']}, "
-                  f"{config['search']['generations']} generations, {k} fibers per face, {n}-voxel sheet, "
-                  f"{best['evaluations']} simulated sheets, device {config['device']}.", "",
-                  "| Design | Simulation error | Paper |", "|---|---|---|"]
-        for t, e in enumerate(errors):
-            ref = paper.get("per_design", [])
-            lines.append(f"| {t + 1} | {e:.2%} | {ref[t]:.2%} |" if t < len(ref) else f"| {t + 1} | {e:.2%} | |")
+                  f"{len(errors)} trial(s), {how}, {k} fibers per face, {n}-voxel sheet, "
+                  f"{info['evaluations']} simulated sheets, device {info['device']}.", ""]
+        if paper and gaps:
+            lines += [f"**Not the paper's protocol**: {'; '.join(gaps)}. The paper's numbers stand beside "
+                      "these for orientation only; they are not a like-for-like comparison.", ""]
+        if target == "saddle":
+            lines += ["The saddle target is the simulated shape of the paper's hand design itself, so the hand "
+                      "design scores 0 % on it; the errors here and in the paper are of designs searched "
+                      "against that shape.", ""]
+        aligned = info["align"] is not None
+        if aligned:
+            lines += ["A user's target: the error is Eq. 1 after the least-squares offset and tilt between "
+                      "sheet and target are removed; the literal Eq. 1 is given beside it.", "",
+                      "| Design | Simulation error | Literal Eq. 1 |", "|---|---|---|"]
+            for t, (e, e1) in enumerate(zip(errors, info["errors_eq1"])):
+                lines.append(f"| {t + 1} | {e:.2%} | {'' if e1 is None else f'{e1:.2%}'} |")
+        else:
+            lines += ["| Design | Simulation error | Paper |", "|---|---|---|"]
+            for t, e in enumerate(errors):
+                ref = paper.get("per_design", [])
+                lines.append(f"| {t + 1} | {e:.2%} | {ref[t]:.2%} |" if t < len(ref) else f"| {t + 1} | {e:.2%} | |")
         lines.append(f"| mean | {np.mean(errors):.2%} | {paper['mean']:.2%} |" if paper else
                      f"| mean | {np.mean(errors):.2%} | |")
         lines.append(f"| best | {np.min(errors):.2%} | {paper['best']:.2%} |" if paper else
                      f"| best | {np.min(errors):.2%} | |")
-        patterns = [FiberPattern.from_dict({f: d[f] for f in ("top", "bottom")}, n) for d in best["designs"]]
+        patterns = info["patterns"]
         if len(patterns) > 1:
             h = pairwise_hausdorff(patterns, n)
             for face in ("top", "bottom"):

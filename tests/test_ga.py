@@ -219,8 +219,14 @@ def test_report_tables_from_run_folders(tmp_path):
     assert "| 5 |" in text and "17.98" in text and "16.33" in text
     best = json.loads((out / "best.json").read_text())
     assert f"{best['designs'][0]['error']:.2%}" in text
-    proc = cli("report", str(tmp_path / "nothing"))
-    assert proc.returncode == 2 and "not a finished run folder" in proc.stderr
+    # A 15-voxel run of 2 fibers is not the paper's protocol, and the report says so beside the paper's numbers.
+    assert "**Not the paper's protocol**" in text and "15-voxel sheet (paper: 50)" in text
+    assert "population 5 (paper: 20)" in text and "2 fibers per face (paper: 5)" in text
+    assert "the hand design scores 0 % on it" in text
+    proc = cli("report", str(out), str(tmp_path / "nothing"), str(tmp_path))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"{tmp_path / 'nothing'}: not a finished run folder" in proc.stderr
+    assert f"{tmp_path}: not a finished run folder (no config.json or best.json)" in proc.stderr
 
 
 def test_random_control_is_seeded_and_in_the_papers_range():
