@@ -235,6 +235,9 @@ def cmd_compare(args) -> int:
     rows = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
                    sheet_spec(args, 15 if args.quick else 50), RelaxConfig(), _device(args.device))
     print((args.out / "compare.md").read_text())
+    targets = sorted({Path(r["folder"]).parent.name for r in rows})
+    print(f"results in {args.out}/: compare.md, compare.json, {', '.join(t + '.png' for t in targets)} (best error "
+          f"against simulated sheets), and a run folder per target and method ({args.out}/TARGET/METHOD/)")
     return 0 if rows else 1
 
 

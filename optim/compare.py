@@ -53,7 +53,7 @@ def run_one(method_name, target, folder, budget, seeds, population, k, spec, rel
         from .rl import train
 
         summary = train(folder, target, budget=budget, seeds=seeds, fibers_per_face=k, spec=spec, relax=relax,
-                        device=device, progress=progress)
+                        device=device, progress=progress, label=f"{folder.parent.name} ppo")
         history = json.loads((folder / "history.json").read_text())
     else:
         population = POPULATION[method_name] if population is None else population * POPULATION[method_name] // 20
@@ -63,13 +63,16 @@ def run_one(method_name, target, folder, budget, seeds, population, k, spec, rel
             raise ValueError(f"budget {budget} is below one generation ({population} sheets) for {method_name}")
         method = make_method(method_name, fibers_per_face=k, population=population, generations=generations,
                              trials=seeds, seed=0)
-        summary = evolve(folder, target, method, spec, relax, device, budget=budget * seeds, progress=progress)
+        summary = evolve(folder, target, method, spec, relax, device, budget=budget * seeds, progress=progress,
+                         label=f"{folder.parent.name} {method_name} ({seeds} seeds)")
         history = json.loads((folder / "history.json").read_text())
     wall = time.perf_counter() - t0
     errors = np.array([d["error"] for d in summary["designs"]])
+    # A seed whose sheets all diverged has an infinite error: the mean says so, and the spread is undefined.
+    std = float(errors.std()) if np.isfinite(errors).all() else float("nan")
     return {"method": method_name, "target": target, "seeds": seeds, "budget_per_seed": budget,
             "evaluations": int(summary["evaluations"]), "mean_error": float(errors.mean()),
-            "best_error": float(errors.min()), "std_error": float(errors.std()), "errors": errors.tolist(),
+            "best_error": float(errors.min()), "std_error": std, "errors": errors.tolist(),
             "wall_s": wall, "folder": str(folder)}, curves(history, seeds)
 
 

@@ -32,7 +32,8 @@ def _algo(name):
     return algos[name]
 
 
-def _callback(out: Path, state: dict, budget: int, checkpoint_every: int, model_path: Path, progress: bool):
+def _callback(out: Path, state: dict, budget: int, checkpoint_every: int, model_path: Path, progress: bool,
+              label: str = ""):
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm import tqdm
 
@@ -40,7 +41,7 @@ def _callback(out: Path, state: dict, budget: int, checkpoint_every: int, model_
         """Records each finished episode's design and error, checkpoints, and stops at the budget."""
 
         def _on_training_start(self):
-            self.bar = tqdm(total=budget, initial=state["sheets"], desc=f"seed {state['trial']} sheets",
+            self.bar = tqdm(total=budget, initial=state["sheets"], desc=f"{label}seed {state['trial']} sheets",
                             disable=not progress)
 
         def _on_training_end(self):
@@ -79,8 +80,11 @@ def save(model, state, out: Path, model_path: Path):
 
 def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face: int = 5, algo: str = "ppo",
           spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(), device: str = "cpu",
-          num_envs: int = 8, resume: bool = False, checkpoint_every: int = 64, progress: bool = True) -> dict:
-    """Train ``seeds`` policies (seed 0..seeds-1), each on ``budget`` simulated sheets; returns a best.json summary."""
+          num_envs: int = 8, resume: bool = False, checkpoint_every: int = 64, progress: bool = True,
+          label: str | None = None) -> dict:
+    """Train ``seeds`` policies (seed 0..seeds-1), each on ``budget`` simulated sheets; returns a best.json summary.
+
+    label: what the progress bars say is running, before the seed (default: the algorithm's name)."""
     from envs.sb3 import SB3VecEnv
     from envs.targets import TargetDistribution
 
@@ -127,7 +131,8 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
         t0 = time.perf_counter()
         if remaining:
             model.learn(total_timesteps=remaining + steps_per_episode * n_envs * 4,
-                        callback=_callback(out, state, budget, checkpoint_every, model_path, progress),
+                        callback=_callback(out, state, budget, checkpoint_every, model_path, progress,
+                                           f"{label or algo} "),
                         reset_num_timesteps=not resume, tb_log_name=f"{algo}_seed{seed}")
         save(model, state, out, model_path)
         design = {"trial": seed, "error": state["best_error"], **(state["best_design"] or {"top": [], "bottom": []}),

@@ -78,10 +78,12 @@ def _write_json(path: Path, obj):
 
 
 def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
-           device: str = "cpu", resume: bool = False, progress: bool = True, budget: int | None = None) -> dict:
+           device: str = "cpu", resume: bool = False, progress: bool = True, budget: int | None = None,
+           label: str | None = None) -> dict:
     """Run (or resume) an optimizer (GA, CMAES, AFPO: anything with start/step/best); returns best.json's summary.
 
     budget: stop before a generation would take the simulated sheets past this many.
+    label: what the progress bar says is running (default: the method's name).
     """
     ga = method.config
     from tqdm import tqdm
@@ -153,7 +155,7 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
             return False
         return budget is None or state.evaluations + ga.trials * method.new_per_generation <= budget
 
-    with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{method.name} generations", unit="gen",
+    with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{label or method.name} generations", unit="gen",
               disable=not progress) as bar:
         bar.set_postfix(best=f"{best_error():.2%}")
         while more():
