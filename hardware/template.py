@@ -14,7 +14,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from sim import FiberPattern, SheetSpec
-from sim.grid import marker_centres_m
+from sim.grid import clip_to_disc, fiber_extent, marker_centres_m  # noqa: F401 (clip_to_disc lived here)
 
 GAP_MM = 20.0
 MARGIN_MM = 15.0
@@ -32,42 +32,21 @@ class Segment:
         return float(np.linalg.norm(self.end_mm - self.start_mm))
 
 
-def clip_to_disc(p, q, radius):
-    """The part of segment p-q inside the circle of ``radius`` about the origin, or None."""
-    d = q - p
-    a, b, c = d @ d, 2 * p @ d, p @ p - radius**2
-    if a == 0:
-        return (p, q) if c <= 0 else None
-    disc = b * b - 4 * a * c
-    if disc <= 0:
-        return None
-    t0, t1 = (-b - np.sqrt(disc)) / (2 * a), (-b + np.sqrt(disc)) / (2 * a)
-    t0, t1 = max(t0, 0.0), min(t1, 1.0)
-    return (p + t0 * d, p + t1 * d) if t1 > t0 else None
-
-
 def segments(pattern: FiberPattern, spec: SheetSpec) -> tuple[list[Segment], list[str]]:
-    """Fibers in mm, clipped to the disc; and the fibers that miss it.
-
-    A fiber covers its end voxels whole, so it runs half a voxel past each end voxel's centre.
-    """
+    """Fibers in mm, clipped to the disc (``sim.grid.fiber_extent``); and the fibers that miss it."""
     n, size_mm = spec.diameter_voxels, spec.voxel_size_m * 1e3
-    c, radius = (n - 1) / 2.0, n * size_mm / 2.0
+    c = (n - 1) / 2.0
     out, missing = [], []
     for face in ("top", "bottom"):
-        for k, (x0, y0, x1, y1) in enumerate(getattr(pattern, face), start=1):
-            p = (np.array([x0, y0], float) - c) * size_mm
-            q = (np.array([x1, y1], float) - c) * size_mm
+        for k, fiber in enumerate(getattr(pattern, face), start=1):
+            extent = fiber_extent(fiber, n)
+            if extent is None:
+                missing.append(f"{face} fiber {k}")
+                continue
+            p, q = ((end - c) * size_mm for end in extent)
             if face == "bottom":  # seen from below
                 p[0], q[0] = -p[0], -q[0]
-            d = q - p
-            d = d / np.linalg.norm(d) if d.any() else np.array([1.0, 0.0])
-            p, q = p - 0.5 * size_mm * d, q + 0.5 * size_mm * d
-            clipped = clip_to_disc(p, q, radius)
-            if clipped is None:
-                missing.append(f"{face} fiber {k}")
-            else:
-                out.append(Segment(face, k, *clipped))
+            out.append(Segment(face, k, p, q))
     return out, missing
 
 
@@ -124,7 +103,7 @@ def write_pdf(path, pattern: FiberPattern, spec: SheetSpec = SheetSpec()):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    segs, _ = segments(pattern, spec)
+    segs, missing = segments(pattern, spec)
     radius = spec.diameter_voxels * spec.voxel_size_m * 1e3 / 2.0
     width, height = 2 * MARGIN_MM + 4 * radius + GAP_MM, 2 * MARGIN_MM + 2 * radius + 25.0
     fig = plt.figure(figsize=(width / 25.4, height / 25.4))
@@ -147,6 +126,10 @@ def write_pdf(path, pattern: FiberPattern, spec: SheetSpec = SheetSpec()):
         ax.plot([cx + x0, cx + x1], [cy + y0, cy + y1], color="black" if s.face == "top" else "#c0007a", lw=3)
         ax.text(cx + (x0 + x1) / 2 + 1.5, cy + (y0 + y1) / 2 + 1.5, f"{s.number}: {s.length_mm:.1f} mm", fontsize=7)
     ax.plot([MARGIN_MM, MARGIN_MM + 10], [MARGIN_MM, MARGIN_MM], color="black", lw=2)
-    ax.text(MARGIN_MM + 12, MARGIN_MM - 1, "10 mm", fontsize=8)
+    # As on the SVG: a printer's "fit to page" would silently scale the template.
+    ax.text(MARGIN_MM + 12, MARGIN_MM - 1, f"10 mm (check the print scale; disc {2 * radius:.0f} mm across)",
+            fontsize=8)
+    if missing:
+        ax.text(width / 2, MARGIN_MM - 1, f"not on the sheet, skip: {', '.join(missing)}", fontsize=7)
     fig.savefig(path)
     plt.close(fig)

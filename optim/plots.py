@@ -9,21 +9,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sim.grid import disc_mask  # noqa: E402
-from sim.plot import FACE_STYLE, draw_fibers, height_panel  # noqa: E402
+from sim.metrics import plane_basis, remove_plane  # noqa: E402
+from sim.plot import draw_fibers, height_panel, shared_scale_mm  # noqa: E402
 
 
 def fiber_layouts(path, patterns, n, titles):
-    """Top face and bottom face (seen from below, i.e. mirrored in x) of each design, as in Fig. 3/4."""
+    """Top face and bottom face (seen from below, i.e. mirrored in x) of each design, as in Fig. 3/4; each
+    fiber clipped to the disc, as the template draws it."""
     fig, axes = plt.subplots(len(patterns), 2, figsize=(6.4, 3.2 * len(patterns)), squeeze=False)
     disc = np.where(disc_mask(n), 1.0, np.nan).T
     for row, (pattern, title) in enumerate(zip(patterns, titles)):
         for col, face in enumerate(("top", "bottom")):
             ax = axes[row, col]
             ax.imshow(disc, origin="lower", cmap="Greys", vmin=0, vmax=4)
-            for x0, y0, x1, y1 in getattr(pattern, face):
-                if face == "bottom":  # turned over: x runs the other way
-                    x0, x1 = n - 1 - x0, n - 1 - x1
-                ax.plot([x0, x1], [y0, y1], color=FACE_STYLE[face]["color"], lw=2.5, solid_capstyle="round")
+            draw_fibers(ax, pattern, n, faces=(face,), mirror_bottom=True)
             ax.set_title(f"{title}: {face}" + (" (seen from below)" if face == "bottom" else ""), fontsize=8)
             ax.set_xticks([])
             ax.set_yticks([])
@@ -32,15 +31,25 @@ def fiber_layouts(path, patterns, n, titles):
     plt.close(fig)
 
 
-def height_comparison(path, target, tops, patterns, titles):
-    """Per design: target, evolved (fibers drawn) and evolved - target, all in mm on one scale."""
-    vmax = 1e3 * max(np.nanmax(np.abs(target)), max(np.nanmax(np.abs(t)) for t in tops))
+def height_comparison(path, target, tops, patterns, titles, align=None):
+    """Per design: target, evolved (fibers drawn) and evolved - target, in mm. The target and the designs
+    share one symmetric scale, and the differences another. align="plane" (a user's target): the
+    difference is shown with its least-squares offset and tilt removed, as the error counts it."""
+    vmax = shared_scale_mm(target, *tops)
+    inside = np.isfinite(target)
+    diffs = []
+    for top in tops:
+        diff = np.asarray(top, float) - target
+        if align == "plane" and np.isfinite(diff[inside]).all():
+            diff[inside] = remove_plane(diff[inside], plane_basis(target.shape[0], inside))
+        diffs.append(diff)
+    dmax = shared_scale_mm(*diffs)
+    label = "evolved - target" + (" (offset and tilt removed)" if align == "plane" else "")
     fig, axes = plt.subplots(len(tops), 3, figsize=(12.6, 3.8 * len(tops)), squeeze=False)
-    for row, (top, pattern, title) in enumerate(zip(tops, patterns, titles)):
+    for row, (top, diff, pattern, title) in enumerate(zip(tops, diffs, patterns, titles)):
         height_panel(axes[row, 0], target, "target", vmax_mm=vmax)
         height_panel(axes[row, 1], top, f"{title}: evolved", pattern, vmax_mm=vmax)
-        diff = top - target
-        height_panel(axes[row, 2], diff, "evolved - target", vmax_mm=None, cmap="PuOr_r")
+        height_panel(axes[row, 2], diff, label, vmax_mm=dmax, cmap="PuOr_r")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -155,8 +155,8 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
             return False
         return budget is None or state.evaluations + ga.trials * method.new_per_generation <= budget
 
-    with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{label or method.name} generations", unit="gen",
-              disable=not progress) as bar:
+    with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{label or method.name} generations",
+              unit="gen", disable=not progress) as bar:
         bar.set_postfix(best=f"{best_error():.2%}")
         while more():
             started = time.perf_counter()
@@ -202,7 +202,7 @@ def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method, ali
     titles = [f"trial {t} ({d['error']:.2%})" for t, d in enumerate(designs)]
     n = spec.diameter_voxels
     plots.fiber_layouts(out / "fibers.png", patterns, n, titles)
-    plots.height_comparison(out / "heights.png", target_map, tops, patterns, titles)
+    plots.height_comparison(out / "heights.png", target_map, tops, patterns, titles, align)
     gens = sorted({row["generation"] for row in state.history})
     best = np.array([[row["best_error"] for row in state.history if row["trial"] == t] for t in range(ga.trials)])
     plots.error_curve(out / "error.png", gens, best)

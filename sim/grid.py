@@ -138,3 +138,32 @@ def marker_centres_m(n: int, voxel_size_m: float) -> np.ndarray:
     """float (20, 2), metres: each marker's centre in the sheet's plane, origin at the disc centre."""
     c = (n - 1) / 2.0
     return (marker_blocks(n).mean(axis=1) - c) * voxel_size_m
+
+
+def clip_to_disc(p, q, radius):
+    """The part of segment p-q (2-vectors) inside the circle of ``radius`` about the origin, or None.
+
+    The template (in mm) and the figures (in voxels) both draw a fiber only where it lies on the sheet."""
+    d = q - p
+    a, b, c = d @ d, 2 * p @ d, p @ p - radius**2
+    if a == 0:
+        return (p, q) if c <= 0 else None
+    disc = b * b - 4 * a * c
+    if disc <= 0:
+        return None
+    t0, t1 = (-b - np.sqrt(disc)) / (2 * a), (-b + np.sqrt(disc)) / (2 * a)
+    t0, t1 = max(t0, 0.0), min(t1, 1.0)
+    return (p + t0 * d, p + t1 * d) if t1 > t0 else None
+
+
+def fiber_extent(fiber, n: int):
+    """Where fiber (x0, y0, x1, y1) lies on the disc, in grid units (voxel (i, j)'s centre at (i, j)): a fiber
+    covers its end voxels whole, so it runs half a voxel past each end voxel's centre, clipped to the disc's
+    edge (radius n/2 about the centre). Returns (start, end) 2-vectors, or None where it misses the disc."""
+    c = (n - 1) / 2.0
+    p = np.array(fiber[:2], float) - c
+    q = np.array(fiber[2:], float) - c
+    d = q - p
+    d = d / np.linalg.norm(d) if d.any() else np.array([1.0, 0.0])
+    clipped = clip_to_disc(p - 0.5 * d, q + 0.5 * d, n / 2.0)
+    return None if clipped is None else (clipped[0] + c, clipped[1] + c)

@@ -126,3 +126,35 @@ def test_a_design_file_knows_its_sheet(tmp_path):
     assert read_design_file(bare, diameter=25).sheet.diameter_voxels == 25
     with pytest.raises(DesignError, match="is a folder"):
         read_design_file(tmp_path)
+
+
+def test_figures_clip_fibers_share_one_scale_and_say_which_face_is_which(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from sim import SheetSpec, simulate
+    from sim.plot import draw_fibers, heights_figure
+
+    n = 15
+    corner_to_corner = FiberPattern(top=((0, 0, 14, 14), (0, 0, 1, 0)), bottom=((0, 7, 14, 7),))
+    fig, ax = plt.subplots()
+    draw_fibers(ax, corner_to_corner, n)
+    lines = ax.get_lines()
+    assert len(lines) == 2  # the corner fiber (0,0)-(1,0) misses the disc and is not drawn
+    for line in lines:
+        r = np.hypot(line.get_xdata() - 7, line.get_ydata() - 7)
+        assert r.max() <= n / 2 + 1e-9  # never past the disc's edge
+    plt.close(fig)
+    result = simulate([hand_saddle(n), FiberPattern()], spec=SheetSpec(diameter_voxels=n))
+    fig = heights_figure([result.top[0], result.top[1], np.full((n, n), np.nan)], ["saddle", "flat", "diverged"],
+                         [hand_saddle(n), FiberPattern(), FiberPattern()])
+    panels = [a for a in fig.axes if a.images]
+    clims = {a.images[0].get_clim() for a in panels}
+    assert len(clims) == 1  # one scale for the batch: the flat sheet is not saturated on its own
+    lo, hi = clims.pop()
+    assert lo == -hi and hi == pytest.approx(1e3 * np.nanmax(np.abs(result.top[0])))
+    legend = [t.get_text() for t in panels[0].get_legend().get_texts()]
+    assert legend == ["top fibers", "bottom fibers"]
+    fig.canvas.draw()
+    for a in panels:
+        assert all(float(t).is_integer() for t in a.get_xticks()) and all(float(t).is_integer() for t in a.get_yticks())
+    plt.close(fig)

@@ -196,3 +196,31 @@ def test_template_svg_is_1_to_1(tmp_path):
     assert length == pytest.approx(2 * np.sqrt(70**2 - 0.7**2), abs=0.1)  # clipped to the disc's edge
     bar = root.find("s:line[@class='scale-bar']", ns)
     assert float(bar.get("x2")) - float(bar.get("x1")) == pytest.approx(10.0)
+
+
+def pdf_text(path) -> str:
+    """The text a matplotlib PDF shows (written uncompressed), its kerned pieces joined."""
+    import re
+
+    raw = path.read_bytes()
+    out = []
+    for block in re.findall(rb"\[(.*?)\]\s*TJ", raw, re.S):
+        pieces = re.findall(rb"\(((?:\\.|[^\\)])*)\)", block)
+        out.append(b"".join(re.sub(rb"\\(.)", rb"\1", p) for p in pieces).decode("latin-1"))
+    return "\n".join(out)
+
+
+def test_template_pdf_carries_the_scale_note_and_the_skipped_fibers(tmp_path):
+    import matplotlib
+
+    from hardware.template import write_pdf
+
+    pattern = hand_saddle(25)
+    pattern = type(pattern)(top=pattern.top + ((0, 0, 1, 0),), bottom=pattern.bottom)
+    path = tmp_path / "t.pdf"
+    with matplotlib.rc_context({"pdf.compression": 0}):
+        write_pdf(path, pattern, SheetSpec(diameter_voxels=25))
+    text = pdf_text(path)
+    assert "10 mm (check the print scale; disc 70 mm across)" in text
+    # (the PDF draws "fi" as one ligature glyph)
+    assert "not on the sheet, skip: top" in text and text.rstrip().endswith("ber 4")

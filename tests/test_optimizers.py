@@ -157,6 +157,18 @@ def test_compare_quick_writes_every_output(tmp_path):
     assert "| saddle | cmaes |" in text and "| monkey_saddle | ppo |" in text
     for t in ("saddle", "monkey_saddle"):
         assert (out / f"{t}.png").read_bytes()[:4] == b"\x89PNG"
+    # Nothing but what a user should read: no numpy warnings, bars that say what runs, where the files went.
+    assert "Warning" not in proc.stderr and "All-NaN" not in proc.stderr and "empty slice" not in proc.stderr
+    assert "monkey_saddle cmaes" in proc.stderr and "saddle ppo seed 1" in proc.stderr
+    assert f"results in {out}" in proc.stdout
+    # report reads the RL folder and, given the compare folder, each of its runs.
+    report = tmp_path / "report.md"
+    proc = cli("report", str(out / "saddle" / "ppo"), "--out", str(report))
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert "method ppo (paper: its GA)" in report.read_text()
+    proc = cli("report", str(out), "--out", str(report))
+    assert proc.returncode == 0, proc.stderr
+    assert report.read_text().count("## saddle (") == 4 and report.read_text().count("## monkey_saddle (") == 4
 
 
 @pytest.mark.parametrize("args, message", [
