@@ -41,6 +41,9 @@ class Intrinsics:
 
 @dataclass
 class Capture:
+    """As a .npz (``save_npz``/``load_npz``): ``depth_m`` float32 (H, W), ``color`` uint8 (H, W, 3) and
+    ``intrinsics`` float64 (6,) = width, height, fx, fy, ppx, ppy (pixels)."""
+
     depth_m: np.ndarray  # float32 (H, W), metres, 0 where the camera has no reading
     color: np.ndarray  # uint8 (H, W, 3), RGB
     intrinsics: Intrinsics
@@ -148,9 +151,26 @@ def capture_live(frames: int = 10, timeout_ms: int = 5000) -> Capture:
         pipeline.stop()
 
 
-def load_capture(source, frames: int = 5) -> Capture:
-    """A capture from a .npz, or a recording (.bag/.db3)."""
+RECORDINGS = (".bag", ".db3")
+
+
+def check_capture_file(source, what: str = "capture") -> Path:
+    """The path of a capture file that exists and is of a kind we read, or a CameraError that says which is
+    wrong. Checked before the SDK is loaded: a missing file is the problem, whatever the SDK's state."""
     path = Path(source)
-    if path.suffix == ".npz":
+    if not path.exists():
+        raise CameraError(f"{what} {path}: no such file")
+    if not path.is_file():
+        raise CameraError(f"{what} {path}: is a folder, not a capture file")
+    if path.suffix.lower() not in RECORDINGS + (".npz",):
+        raise CameraError(f"{what} {path}: not a capture file; give a RealSense recording (.bag, or .db3 from "
+                          "SDK 2.59 on) or a .npz with depth_m, color and intrinsics")
+    return path
+
+
+def load_capture(source, frames: int = 5, what: str = "capture") -> Capture:
+    """A capture from a .npz, or a recording (.bag/.db3)."""
+    path = check_capture_file(source, what)
+    if path.suffix.lower() == ".npz":
         return load_npz(path)
     return read_recording(path, frames=frames)

@@ -16,7 +16,7 @@ from sim.designs import read_design_file  # noqa: E402
 from sim.grid import marker_centres_m  # noqa: E402
 from sim.metrics import marker_heights, transfer_error  # noqa: E402
 
-from .capture import Capture, capture_live, load_capture  # noqa: E402
+from .capture import Capture, capture_live, check_capture_file, load_capture  # noqa: E402
 from .markers import find_markers  # noqa: E402
 from .register import MarkerHeights, measure_heights, remove_tilt  # noqa: E402
 
@@ -53,7 +53,10 @@ def run_capture(out: Path, design_path: Path, baseline=None, inflated=None, live
     else:
         if baseline is None or inflated is None:
             raise ValueError("give --baseline and --inflated recordings (.bag/.db3/.npz), or --live")
-        base, infl = load_capture(baseline), load_capture(inflated)
+        # Both files are checked before either is read, so a typo in the second is not found minutes later.
+        check_capture_file(baseline, "baseline")
+        check_capture_file(inflated, "inflated")
+        base, infl = load_capture(baseline, what="baseline"), load_capture(inflated, what="inflated")
     real = measure_heights(find_markers(base), find_markers(infl), spec.diameter_voxels, spec.voxel_size_m)
     result = simulate(designs[trial], spec=spec, device=device, check=True)
     report = transfer(real, result.top[0], spec)

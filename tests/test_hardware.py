@@ -148,7 +148,8 @@ def test_cli_without_the_sdk_says_so(tmp_path):
                            "--inflated", str(tmp_path / "no.bag"), "--design", str(design),
                            "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2 and "no such recording" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.returncode == 2 and "baseline" in proc.stderr and "no such file" in proc.stderr
+    assert "Traceback" not in proc.stderr
 
 
 def test_cli_with_an_sdk_that_cannot_load_says_how_to_fix_it(tmp_path):
@@ -165,6 +166,19 @@ def test_cli_with_an_sdk_that_cannot_load_says_how_to_fix_it(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "installed but cannot load" in proc.stderr and "libusb-1.0.so.0" in proc.stderr
     assert "apt-get install libusb-1.0-0" in proc.stderr
+    # With that SDK, a missing recording is still the problem to report, and the SDK is not mentioned.
+    real = tmp_path / "real.npz"
+    real.write_bytes(b"")
+    for base, infl, word in (("nothere.bag", str(real), "baseline"), (str(real), "nothere.db3", "inflated")):
+        proc = subprocess.run([sys.executable, "-m", "fibersheet", "capture", "--baseline", base, "--inflated", infl,
+                               "--design", str(design), "--out", str(tmp_path / "o")], capture_output=True,
+                              text=True, timeout=300, env=env, cwd=tmp_path)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr
+        assert f"{word} nothere" in proc.stderr and "no such file" in proc.stderr and "SDK" not in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "fibersheet", "capture", "--baseline", str(design), "--inflated",
+                           str(real), "--design", str(design), "--out", str(tmp_path / "o")], capture_output=True,
+                          text=True, timeout=300, env=env)
+    assert proc.returncode == 2 and "not a capture file" in proc.stderr and "not installed" not in proc.stderr
 
 
 def test_template_svg_is_1_to_1(tmp_path):
