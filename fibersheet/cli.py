@@ -46,6 +46,18 @@ def sheet_spec(args, default_diameter: int):
     return spec
 
 
+def relax_config(max_steps: int):
+    """The relaxation for --max-steps, or an error in its terms: the command line offers no ramp setting."""
+    from sim.spec import RelaxConfig
+
+    ramp = RelaxConfig().ramp_steps
+    if max_steps <= ramp:
+        raise ValueError(f"--max-steps {max_steps} is too few: the inflation alone ramps up over the first {ramp} "
+                         f"steps, and a sheet then takes 1,000 to 5,000 more to settle; give --max-steps {ramp + 1} "
+                         "or more (default 30000)")
+    return RelaxConfig(max_steps=max_steps)
+
+
 def read_design(args, path=None):
     """The design file of a command and the sheet it was made for (or the one asked for), said to the user."""
     from sim.designs import read_design_file
@@ -74,11 +86,10 @@ def cmd_simulate(args) -> int:
 
     from sim.plot import save_heights
     from sim.simulate import simulate
-    from sim.spec import RelaxConfig
 
     found = read_design(args)
     spec, designs = found.sheet, found.designs
-    config = RelaxConfig(max_steps=args.max_steps)
+    config = relax_config(args.max_steps)
     device = _device(args.device)
     with tqdm(total=config.max_steps, desc=f"simulating {len(designs)} sheet(s)", unit="step") as bar:
         def progress(steps, sheets_done):
@@ -116,7 +127,6 @@ PAPER = dict(diameter=50, population=20, generations=120, trials=3)
 def cmd_evolve(args) -> int:
     from optim.methods import make_method
     from optim.run import evolve
-    from sim.spec import RelaxConfig
 
     preset = QUICK if args.quick else PAPER
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
@@ -128,7 +138,7 @@ def cmd_evolve(args) -> int:
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
                          objectives=objectives)
     spec = sheet_spec(args, preset["diameter"])
-    summary = evolve(args.out, args.target, method, spec, RelaxConfig(max_steps=args.max_steps),
+    summary = evolve(args.out, args.target, method, spec, relax_config(args.max_steps),
                      _device(args.device), resume=args.resume, budget=args.budget)
     best = summary["designs"][summary["best_trial"]]
     how = "" if "error_eq1" not in best else \

@@ -135,3 +135,16 @@ def test_template_prints_the_best_trial_and_flags_fibers_that_do_nothing(tmp_pat
     assert proc.returncode == 0 and "Traceback" not in proc.stderr
     assert "10 of its 10 fibers do nothing" in proc.stderr
     assert proc.stderr.count("has zero length") == 9 and "bottom fiber 5 [0, 0, 1, 0] misses" in proc.stderr
+
+
+def test_too_few_max_steps_says_what_to_change(tmp_path):
+    design = tmp_path / "d.json"
+    design.write_text(json.dumps({"top": [[0, 6, 12, 6]], "bottom": []}))
+    for command in (["simulate", str(design), "--diameter", "13"], ["evolve", "--quick", "--out", str(tmp_path / "r")]):
+        proc = run(*command, "--max-steps", "100")
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr
+        assert "--max-steps 100 is too few" in proc.stderr and "give --max-steps 501 or more" in proc.stderr
+        assert "ramp_steps" not in proc.stderr  # a setting the command line does not offer
+    assert not (tmp_path / "r").exists()
+    proc = run("simulate", str(design), "--diameter", "13", "--max-steps", "501")
+    assert proc.returncode in (0, 1) and "sheet 0:" in proc.stdout  # runs; settled or not, it says which
