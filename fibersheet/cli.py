@@ -126,7 +126,7 @@ PAPER = dict(diameter=50, population=20, generations=120, trials=3)
 
 def cmd_evolve(args) -> int:
     from optim.methods import make_method
-    from optim.run import evolve
+    from optim.run import evolve, run_estimate
 
     preset = QUICK if args.quick else PAPER
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
@@ -138,8 +138,12 @@ def cmd_evolve(args) -> int:
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
                          objectives=objectives)
     spec = sheet_spec(args, preset["diameter"])
+    device = _device(args.device)
+    # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
+    budget = None if args.budget is None else args.budget * method.config.trials
+    print(run_estimate(method, spec, device, budget))
     summary = evolve(args.out, args.target, method, spec, relax_config(args.max_steps),
-                     _device(args.device), resume=args.resume, budget=args.budget)
+                     device, resume=args.resume, budget=budget)
     best = summary["designs"][summary["best_trial"]]
     how = "" if "error_eq1" not in best else \
         f" with the offset and tilt to the target removed (the literal Eq. 1: {best['error_eq1']:.2%})"
@@ -267,7 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evolve", help="evolve fiber designs for a target shape (the paper's GA, CMA-ES or AFPO)")
     e.add_argument("--method", default="ga", help="ga (the paper's, default), cmaes or afpo")
     e.add_argument("--objectives", help="afpo only: extra objectives, comma-separated: length,count,crossings")
-    e.add_argument("--budget", type=int, help="stop before the simulated sheets would exceed this many")
+    e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "
+                                             "a trial past this many (default: no limit)")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")
     e.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
     e.add_argument("--population", type=int, help="individuals per generation (default 20)")
@@ -297,8 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--trial", type=int, help="which design of a best.json (default: its best trial)")
     c.add_argument("--live", action="store_true", help="capture both from an attached camera instead")
     add_sheet_options(c, 50)
-    c.add_argument("--device", default="cpu")
-    c.add_argument("--out", type=Path, required=True)
+    c.add_argument("--device", default="cpu", help="where to simulate the design: " + DEVICE_HELP)
+    c.add_argument("--out", type=Path, required=True,
+                   help="folder for markers.json, transfer.json, markers.png and heights.png")
     c.set_defaults(func=cmd_capture)
 
     t = sub.add_parser("template", help="a printable 1:1 SVG template of a design's fibers")
@@ -314,31 +320,39 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--algo", default="ppo", help="ppo (default) or sac")
     tr.add_argument("--target", default="saddle", help="saddle, monkey_saddle, PATH.npy, or distribution")
     tr.add_argument("--budget", type=int, default=2400, help="simulated sheets per seed (default 2400)")
-    tr.add_argument("--seeds", type=int, default=1)
-    tr.add_argument("--fibers-per-face", type=int)
-    tr.add_argument("--envs", type=int, default=8, help="episodes simulated side by side")
+    tr.add_argument("--seeds", type=int, default=1, help="policies trained one after another, seeds 0..N-1 "
+                                                          "(default 1), each on the whole --budget")
+    tr.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
+    tr.add_argument("--envs", type=int, default=8,
+                    help="episodes run side by side, their sheets simulated as one batch (default 8)")
     add_sheet_options(tr, 50)
-    tr.add_argument("--device", default="cpu", help="simulator device")
-    tr.add_argument("--out", type=Path, required=True)
-    tr.add_argument("--resume", action="store_true")
+    tr.add_argument("--device", default="cpu", help="the simulator's device (the policy trains on the CPU): "
+                                                     + DEVICE_HELP)
+    tr.add_argument("--out", type=Path, required=True,
+                    help="folder for the policies (model_seed*.zip), best.json, history.json and tb/")
+    tr.add_argument("--resume", action="store_true", help="continue the training in --out from its checkpoint")
     tr.set_defaults(func=cmd_train)
 
     d = sub.add_parser("design", help="design fibers for a target with a trained policy (one episode)")
     d.add_argument("--policy", type=Path, required=True, help="a model_seed*.zip written by train")
     d.add_argument("--target", required=True, help="saddle, monkey_saddle or PATH.npy")
-    d.add_argument("--device", default="cpu")
+    d.add_argument("--device", default="cpu", help="where to simulate the design: " + DEVICE_HELP)
     d.add_argument("--out", type=Path, help="write the design JSON here")
     d.set_defaults(func=cmd_design)
 
     cp = sub.add_parser("compare", help="compare optimizers on equal budgets of simulated sheets")
-    cp.add_argument("--targets", default="saddle,monkey_saddle")
-    cp.add_argument("--methods", default="ga,cmaes,afpo,ppo")
+    cp.add_argument("--targets", default="saddle,monkey_saddle",
+                    help="comma-separated: saddle, monkey_saddle, PATH.npy (default saddle,monkey_saddle)")
+    cp.add_argument("--methods", default="ga,cmaes,afpo,ppo",
+                    help="comma-separated optimizers, each run on every target (default %(default)s)")
     cp.add_argument("--budget", type=int, help="simulated sheets per seed (default 2400, --quick 40)")
     cp.add_argument("--seeds", type=int, help="seeds per method (default 3, --quick 2)")
     add_sheet_options(cp, "50, --quick 15")
-    cp.add_argument("--device", default="cpu")
+    cp.add_argument("--device", default="cpu", help=DEVICE_HELP)
     cp.add_argument("--quick", action="store_true", help="a few minutes on a CPU: 15-voxel sheet, budget 40")
-    cp.add_argument("--out", type=Path, required=True)
+    cp.add_argument("--out", type=Path, required=True,
+                    help="a new folder for compare.md/.json, a plot per target and a run folder per target and "
+                         "method")
     cp.set_defaults(func=cmd_compare)
     return parser
 

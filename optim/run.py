@@ -43,6 +43,61 @@ def package_version() -> str:
         return "unknown"
 
 
+# What a sheet typically costs the simulator, for the estimate printed when a run starts. On the CPU one core
+# spends about 6.9 s on a 50-voxel sheet (0.29 sheets/s on the 2-vCPU machine of bench/NOTES.md), and the
+# cost grows about as n^3.4 (voxels times the steps to settle: 0.3 s a sheet on two cores at 25 voxels),
+# plus a share per sheet for building and reading it. A GPU: the H100's GA study, 6,841 sheets in 42 s.
+CPU_CORE_S_50 = 6.9
+CPU_EXPONENT = 3.4
+CPU_OVERHEAD_S = 0.1
+GPU_S_50 = 0.006
+
+
+def planned_sheets(method, budget: int | None = None) -> int:
+    """About how many sheets a run simulates: every trial's first generation and its later ones (repeats that
+    the memo saves are not foreseen), stopped by ``budget`` (over all trials, as ``evolve`` takes it)."""
+    c = method.config
+    per_trial = c.population + (c.generations - 1) * method.new_per_generation
+    total = c.trials * per_trial
+    return total if budget is None else min(total, budget)
+
+
+def gpu_seconds(sheets: int, diameter: int, gpus: int = 1) -> float:
+    # A small sheet does not fill a GPU: below a quarter of the 50-voxel cost the launches dominate.
+    return sheets * GPU_S_50 * max((diameter / 50) ** CPU_EXPONENT, 0.25) / gpus
+
+
+def cpu_seconds(sheets: int, diameter: int, cores: int) -> float:
+    return sheets * (CPU_CORE_S_50 * (diameter / 50) ** CPU_EXPONENT + CPU_OVERHEAD_S) / cores
+
+
+def human_duration(seconds: float) -> str:
+    if seconds < 90:
+        return "about a minute" if seconds > 40 else "under a minute"
+    if seconds < 90 * 60:
+        return f"about {seconds / 60:.0f} minutes"
+    return f"about {seconds / 3600:.1f} hours"
+
+
+def run_estimate(method, spec: SheetSpec, device: str, budget: int | None = None, cores: int | None = None) -> str:
+    """One line for the start of a run: how many sheets, and typically how long they take on ``device``."""
+    from sim.devices import resolve_devices, usable_cores
+
+    sheets, n = planned_sheets(method, budget), spec.diameter_voxels
+    devices = resolve_devices(device)
+    if devices[0].startswith("cuda"):
+        return (f"about {sheets:,} {n}-voxel sheets to simulate: typically "
+                f"{human_duration(gpu_seconds(sheets, n, len(devices)))} on {len(devices)} GPU(s)")
+    cores = cores or usable_cores()
+    seconds = cpu_seconds(sheets, n, cores)
+    line = f"about {sheets:,} {n}-voxel sheets to simulate: typically {human_duration(seconds)} on the CPU " \
+           f"({cores} cores)"
+    if seconds > 1800:
+        line += (f". A CUDA GPU takes {human_duration(gpu_seconds(sheets, n))} (--device cuda); --quick takes "
+                 f"{human_duration(cpu_seconds(91, 25, cores))} here")
+    return line
+
+
 def save_checkpoint(path: Path, state):
     """Pickle the whole optimizer state (populations, errors, RNGs, memo) atomically: a kill leaves the
     previous checkpoint or the new one, never half of one."""

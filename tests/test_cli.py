@@ -148,3 +148,51 @@ def test_too_few_max_steps_says_what_to_change(tmp_path):
     assert not (tmp_path / "r").exists()
     proc = run("simulate", str(design), "--diameter", "13", "--max-steps", "501")
     assert proc.returncode in (0, 1) and "sheet 0:" in proc.stdout  # runs; settled or not, it says which
+
+
+def test_every_option_has_help_and_budget_says_per_trial():
+    from fibersheet.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    missing = [f"{name} {a.option_strings or a.dest}" for name, p in sub.choices.items()
+               for a in p._actions if not a.help]
+    assert not missing
+    budget = next(a for a in sub.choices["evolve"]._actions if "--budget" in a.option_strings)
+    assert "per trial" in budget.help
+
+
+def test_evolve_budget_is_per_trial_and_the_start_says_how_long(tmp_path):
+    out = tmp_path / "run"
+    proc = run("evolve", "--diameter", "15", "--population", "4", "--generations", "10", "--trials", "2",
+               "--fibers-per-face", "1", "--budget", "10", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "about 20 15-voxel sheets to simulate: typically under a minute on the CPU" in proc.stdout
+    evaluations = json.loads((out / "best.json").read_text())["evaluations"]
+    assert 10 < evaluations <= 20  # ten per trial, not ten in all
+
+
+def test_the_papers_protocol_warns_of_hours_on_a_cpu():
+    from optim.methods import make_method
+    from optim.run import run_estimate
+    from sim import SheetSpec
+
+    paper = make_method("ga", fibers_per_face=5, population=20, generations=120, trials=3, seed=0)
+    line = run_estimate(paper, SheetSpec(), "cpu", cores=2)
+    assert line.startswith("about 6,843 50-voxel sheets") and "hours on the CPU (2 cores)" in line
+    assert "--device cuda" in line
+
+
+def test_the_readme_ppo_snippet_is_about_a_minute_on_a_cpu():
+    import math
+    import re
+    from pathlib import Path
+
+    from optim.run import cpu_seconds
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    envs, diameter = map(int, re.search(r"SB3VecEnv\.make\((\d+), [^)]*diameter=(\d+)\)", text).groups())
+    steps = int(re.search(r"n_steps=(\d+)", text).group(1))
+    total = int(re.search(r"\.learn\(([\d_]+)\)", text).group(1).replace("_", ""))
+    rollout = steps * envs  # SB3 rounds the timesteps up to whole rollouts; an episode is 10 steps, one sheet
+    sheets = math.ceil(total / rollout) * rollout // 10
+    assert cpu_seconds(sheets, diameter, cores=2) < 90
