@@ -230,7 +230,9 @@ def cmd_design(args) -> int:
     warn_fibers(FiberPattern.from_dict(result["design"], n), n, "the policy's design")
     # The sheet goes with the fibers, so simulate, template and capture take the right one.
     keep = {k: result[k] for k in ("error", "error_eq1", "sheet") if k in result}
-    text = json.dumps({**result["design"], **keep}, indent=1)
+    # One key a line, each face's fibers on its line: readable on a terminal, and still JSON.
+    text = "{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in {**result["design"], **keep}.items()) \
+        + "\n}"
     if args.out:
         args.out.write_text(text)
         print(f"wrote {args.out}")
