@@ -46,17 +46,50 @@ def sheet_spec(args, default_diameter: int):
     return spec
 
 
+def relax_config(max_steps: int):
+    """The relaxation for --max-steps, or an error in its terms: the command line offers no ramp setting."""
+    from sim.spec import RelaxConfig
+
+    ramp = RelaxConfig().ramp_steps
+    if max_steps <= ramp:
+        raise ValueError(f"--max-steps {max_steps} is too few: the inflation alone ramps up over the first {ramp} "
+                         f"steps, and a sheet then takes 1,000 to 5,000 more to settle; give --max-steps {ramp + 1} "
+                         "or more (default 30000)")
+    return RelaxConfig(max_steps=max_steps)
+
+
+def read_design(args, path=None):
+    """The design file of a command and the sheet it was made for (or the one asked for), said to the user."""
+    from sim.designs import read_design_file
+
+    found = read_design_file(path or args.design, args.spec, args.diameter, names=("--diameter", "--spec"))
+    sheet = found.sheet
+    print(f"sheet: {sheet.diameter_voxels} voxels of {sheet.voxel_size_m * 1e3:g} mm "
+          f"({sheet.diameter_voxels * sheet.voxel_size_m * 1e3:.0f} mm across), from {found.source}")
+    return found
+
+
+def warn_fibers(pattern, n: int, what: str, first: int = 0) -> None:
+    """A warning for each fiber that cannot act as one (zero length, off the disc)."""
+    from sim.fibers import fiber_warnings
+
+    problems = fiber_warnings(pattern, n, first)
+    count = len(pattern.top) + len(pattern.bottom)
+    if problems:
+        print(f"warning: {what}: {len(problems)} of its {count} fibers do nothing a fiber should:", file=sys.stderr)
+        for line in problems:
+            print(f"warning:   {line}", file=sys.stderr)
+
+
 def cmd_simulate(args) -> int:
     from tqdm import tqdm
 
-    from sim.fibers import load_designs
     from sim.plot import save_heights
     from sim.simulate import simulate
-    from sim.spec import RelaxConfig
 
-    spec = sheet_spec(args, 50)
-    designs = load_designs(args.design, spec.diameter_voxels)
-    config = RelaxConfig(max_steps=args.max_steps)
+    found = read_design(args)
+    spec, designs = found.sheet, found.designs
+    config = relax_config(args.max_steps)
     device = _device(args.device)
     with tqdm(total=config.max_steps, desc=f"simulating {len(designs)} sheet(s)", unit="step") as bar:
         def progress(steps, sheets_done):
@@ -97,8 +130,7 @@ BATCHED = {"quick": dict(population=16, generations=10), "paper": dict(populatio
 
 def cmd_evolve(args) -> int:
     from optim.methods import make_method
-    from optim.run import evolve
-    from sim.spec import RelaxConfig
+    from optim.run import evolve, run_estimate
 
     preset = QUICK if args.quick else PAPER
     if args.method in ("memetic", "ngopt"):
@@ -112,9 +144,16 @@ def cmd_evolve(args) -> int:
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
                          objectives=objectives)
     spec = sheet_spec(args, preset["diameter"])
-    summary = evolve(args.out, args.target, method, spec, RelaxConfig(max_steps=args.max_steps),
-                     _device(args.device), resume=args.resume, budget=args.budget)
-    print(f"best design: trial {summary['best_trial']}, simulation error {summary['best_error']:.2%} "
+    device = _device(args.device)
+    # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
+    budget = None if args.budget is None else args.budget * method.config.trials
+    print(run_estimate(method, spec, device, budget))
+    summary = evolve(args.out, args.target, method, spec, relax_config(args.max_steps),
+                     device, resume=args.resume, budget=budget)
+    best = summary["designs"][summary["best_trial"]]
+    how = "" if "error_eq1" not in best else \
+        f" with the offset and tilt to the target removed (the literal Eq. 1: {best['error_eq1']:.2%})"
+    print(f"best design: trial {summary['best_trial']}, simulation error {summary['best_error']:.2%}{how} "
           f"after {summary['evaluations']} simulated sheets")
     print(f"results in {args.out}/ (best.json, heights.png, fibers.png, error.png, history.csv, tb/)")
     return 0
@@ -123,11 +162,7 @@ def cmd_evolve(args) -> int:
 def cmd_report(args) -> int:
     from optim.report import report
 
-    for run in args.runs:
-        if not (run / "best.json").exists() or not (run / "config.json").exists():
-            print(f"error: {run} is not a finished run folder (no best.json/config.json)", file=sys.stderr)
-            return 2
-    text = report(args.runs)
+    text = report(args.runs)  # a ReportError (a ValueError) names every folder it cannot read
     print(text)
     args.out.write_text(text)
     print(f"wrote {args.out}")
@@ -138,7 +173,7 @@ def cmd_capture(args) -> int:
     from hardware.capture import CameraError
     from hardware.pipeline import run_capture
 
-    spec = sheet_spec(args, 50)
+    spec = read_design(args).sheet
     try:
         report = run_capture(args.out, args.design, args.baseline, args.inflated, live=args.live, trial=args.trial,
                              spec=spec, device=_device(args.device))
@@ -153,18 +188,22 @@ def cmd_capture(args) -> int:
 
 def cmd_template(args) -> int:
     from hardware.template import write_pdf, write_svg
-    from sim.fibers import load_designs
 
-    spec = sheet_spec(args, 50)
-    designs = load_designs(args.design, spec.diameter_voxels)
-    if not 0 <= args.index < len(designs):
-        print(f"error: {args.design} holds {len(designs)} design(s); there is no design {args.index}", file=sys.stderr)
+    found = read_design(args)
+    spec, designs = found.sheet, found.designs
+    index = found.best if args.index is None else args.index
+    if not 0 <= index < len(designs):
+        print(f"error: {args.design} holds {len(designs)} design(s); there is no design {index}", file=sys.stderr)
         return 2
-    segs = write_svg(args.out, designs[args.index], spec)
+    chosen = "its best" if args.index is None and len(designs) > 1 else "design"
+    print(f"{args.design}: {chosen} {index} of {len(designs)}")
+    # Numbered from 1, as the template labels its fibers.
+    warn_fibers(designs[index], spec.diameter_voxels, f"design {index}", first=1)
+    segs = write_svg(args.out, designs[index], spec)
     print(f"wrote {args.out}: {len(segs)} fibers, print at 100 % scale")
     if args.pdf:
         pdf = args.out.with_suffix(".pdf")
-        write_pdf(pdf, designs[args.index], spec)
+        write_pdf(pdf, designs[index], spec)
         print(f"wrote {pdf}")
     return 0
 
@@ -186,13 +225,25 @@ def cmd_design(args) -> int:
     import json
 
     from optim.rl import design
+    from sim.fibers import FiberPattern
 
     result = design(args.policy, args.target, device=_device(args.device))
-    print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%} "
+    how = "" if "error_eq1" not in result else \
+        f" with the offset and tilt to the target removed (the literal Eq. 1: {result['error_eq1']:.2%})"
+    print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%}{how} "
           f"({result['total_s']:.2f} s with the simulation)")
+    n = result["sheet"]["diameter_voxels"]
+    warn_fibers(FiberPattern.from_dict(result["design"], n), n, "the policy's design")
+    # The sheet goes with the fibers, so simulate, template and capture take the right one.
+    keep = {k: result[k] for k in ("error", "error_eq1", "sheet") if k in result}
+    # One key a line, each face's fibers on its line: readable on a terminal, and still JSON.
+    text = "{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in {**result["design"], **keep}.items()) \
+        + "\n}"
     if args.out:
-        args.out.write_text(json.dumps({**result["design"], "error": result["error"]}, indent=1))
+        args.out.write_text(text)
         print(f"wrote {args.out}")
+    else:
+        print(text)
     return 0
 
 
@@ -206,6 +257,9 @@ def cmd_compare(args) -> int:
     rows = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
                    sheet_spec(args, 15 if args.quick else 50), RelaxConfig(), _device(args.device))
     print((args.out / "compare.md").read_text())
+    targets = sorted({Path(r["folder"]).parent.name for r in rows})
+    print(f"results in {args.out}/: compare.md, compare.json, {', '.join(t + '.png' for t in targets)} (best error "
+          f"against simulated sheets), and a run folder per target and method ({args.out}/TARGET/METHOD/)")
     return 0 if rows else 1
 
 
@@ -227,7 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="memetic (default: batched, structure-aware search), ga (the paper's), cmaes, afpo, "
                         "or ngopt (nevergrad, an optional extra)")
     e.add_argument("--objectives", help="afpo only: extra objectives, comma-separated: length,count,crossings")
-    e.add_argument("--budget", type=int, help="stop before the simulated sheets would exceed this many")
+    e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "
+                                             "a trial past this many (default: no limit)")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")
     e.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
     e.add_argument("--population", type=int,
@@ -247,7 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_evolve)
 
     r = sub.add_parser("report", help="the paper's Tables I-III for finished run folders")
-    r.add_argument("runs", type=Path, nargs="+", help="run folders written by evolve")
+    r.add_argument("runs", type=Path, nargs="+",
+                   help="run folders written by evolve or train, or a compare folder (each of its runs)")
     r.add_argument("--out", type=Path, default=Path("report.md"), help="where to write the report (report.md)")
     r.set_defaults(func=cmd_report)
 
@@ -258,14 +314,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--trial", type=int, help="which design of a best.json (default: its best trial)")
     c.add_argument("--live", action="store_true", help="capture both from an attached camera instead")
     add_sheet_options(c, 50)
-    c.add_argument("--device", default="cpu")
-    c.add_argument("--out", type=Path, required=True)
+    c.add_argument("--device", default="cpu", help="where to simulate the design: " + DEVICE_HELP)
+    c.add_argument("--out", type=Path, required=True,
+                   help="folder for markers.json, transfer.json, markers.png and heights.png")
     c.set_defaults(func=cmd_capture)
 
     t = sub.add_parser("template", help="a printable 1:1 SVG template of a design's fibers")
-    t.add_argument("design", type=Path)
+    t.add_argument("design", type=Path, help="DESIGN.json: a pattern, a list of them, or a run's best.json")
     t.add_argument("--out", type=Path, required=True, help="the .svg to write")
-    t.add_argument("--index", type=int, default=0, help="which design of the file (default 0)")
+    t.add_argument("--index", "--trial", type=int, help="which design of the file (default: a best.json's best "
+                                                        "trial, else the first)")
     t.add_argument("--pdf", action="store_true", help="also write a PDF beside it")
     add_sheet_options(t, 50)
     t.set_defaults(func=cmd_template)
@@ -274,31 +332,39 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--algo", default="ppo", help="ppo (default) or sac")
     tr.add_argument("--target", default="saddle", help="saddle, monkey_saddle, PATH.npy, or distribution")
     tr.add_argument("--budget", type=int, default=2400, help="simulated sheets per seed (default 2400)")
-    tr.add_argument("--seeds", type=int, default=1)
-    tr.add_argument("--fibers-per-face", type=int)
-    tr.add_argument("--envs", type=int, default=8, help="episodes simulated side by side")
+    tr.add_argument("--seeds", type=int, default=1, help="policies trained one after another, seeds 0..N-1 "
+                                                          "(default 1), each on the whole --budget")
+    tr.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
+    tr.add_argument("--envs", type=int, default=8,
+                    help="episodes run side by side, their sheets simulated as one batch (default 8)")
     add_sheet_options(tr, 50)
-    tr.add_argument("--device", default="cpu", help="simulator device")
-    tr.add_argument("--out", type=Path, required=True)
-    tr.add_argument("--resume", action="store_true")
+    tr.add_argument("--device", default="cpu", help="the simulator's device (the policy trains on the CPU): "
+                                                     + DEVICE_HELP)
+    tr.add_argument("--out", type=Path, required=True,
+                    help="folder for the policies (model_seed*.zip), best.json, history.json and tb/")
+    tr.add_argument("--resume", action="store_true", help="continue the training in --out from its checkpoint")
     tr.set_defaults(func=cmd_train)
 
     d = sub.add_parser("design", help="design fibers for a target with a trained policy (one episode)")
     d.add_argument("--policy", type=Path, required=True, help="a model_seed*.zip written by train")
     d.add_argument("--target", required=True, help="saddle, monkey_saddle or PATH.npy")
-    d.add_argument("--device", default="cpu")
+    d.add_argument("--device", default="cpu", help="where to simulate the design: " + DEVICE_HELP)
     d.add_argument("--out", type=Path, help="write the design JSON here")
     d.set_defaults(func=cmd_design)
 
     cp = sub.add_parser("compare", help="compare optimizers on equal budgets of simulated sheets")
-    cp.add_argument("--targets", default="saddle,monkey_saddle")
-    cp.add_argument("--methods", default="memetic,ga,cmaes,afpo,ppo")
+    cp.add_argument("--targets", default="saddle,monkey_saddle",
+                    help="comma-separated: saddle, monkey_saddle, PATH.npy (default saddle,monkey_saddle)")
+    cp.add_argument("--methods", default="memetic,ga,cmaes,afpo,ppo",
+                    help="comma-separated optimizers, each run on every target (default %(default)s)")
     cp.add_argument("--budget", type=int, help="simulated sheets per seed (default 2400, --quick 40)")
     cp.add_argument("--seeds", type=int, help="seeds per method (default 3, --quick 2)")
     add_sheet_options(cp, "50, --quick 15")
-    cp.add_argument("--device", default="cpu")
+    cp.add_argument("--device", default="cpu", help=DEVICE_HELP)
     cp.add_argument("--quick", action="store_true", help="a few minutes on a CPU: 15-voxel sheet, budget 40")
-    cp.add_argument("--out", type=Path, required=True)
+    cp.add_argument("--out", type=Path, required=True,
+                    help="a new folder for compare.md/.json, a plot per target and a run folder per target and "
+                         "method")
     cp.set_defaults(func=cmd_compare)
     return parser
 
@@ -310,3 +376,8 @@ def main(argv=None) -> int:
     except ValueError as exc:  # every bad setting or input (DesignError, TargetError, RunError, ...): no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `fibersheet report RUN | head` closed the pipe early: not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0

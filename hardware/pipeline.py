@@ -12,11 +12,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sim import SheetSpec, simulate  # noqa: E402
-from sim.fibers import load_designs  # noqa: E402
+from sim.designs import read_design_file  # noqa: E402
 from sim.grid import marker_centres_m  # noqa: E402
 from sim.metrics import marker_heights, transfer_error  # noqa: E402
 
-from .capture import Capture, capture_live, load_capture  # noqa: E402
+from .capture import Capture, capture_live, check_capture_file, load_capture  # noqa: E402
 from .markers import find_markers  # noqa: E402
 from .register import MarkerHeights, measure_heights, remove_tilt  # noqa: E402
 
@@ -36,12 +36,14 @@ def transfer(real: MarkerHeights, simulated_top: np.ndarray, spec: SheetSpec) ->
 
 
 def run_capture(out: Path, design_path: Path, baseline=None, inflated=None, live: bool = False, trial=None,
-                spec: SheetSpec = SheetSpec(), device: str = "cpu", wait=input) -> dict:
+                spec: SheetSpec | None = None, device: str = "cpu", wait=input) -> dict:
+    """spec: the sheet; None takes the one the design file was made for (or the default for a bare pattern),
+    and one that contradicts the file's is an error (``sim.designs``)."""
     out = Path(out)
-    designs = load_designs(design_path, spec.diameter_voxels)
+    found = read_design_file(design_path, spec)
+    designs, spec = found.designs, found.sheet
     if trial is None:
-        data = json.loads(Path(design_path).read_text())
-        trial = int(data.get("best_trial", 0)) if isinstance(data, dict) else 0
+        trial = found.best
     if not 0 <= trial < len(designs):
         raise ValueError(f"{design_path} holds {len(designs)} design(s); there is no design {trial}")
     if live:
@@ -51,7 +53,10 @@ def run_capture(out: Path, design_path: Path, baseline=None, inflated=None, live
     else:
         if baseline is None or inflated is None:
             raise ValueError("give --baseline and --inflated recordings (.bag/.db3/.npz), or --live")
-        base, infl = load_capture(baseline), load_capture(inflated)
+        # Both files are checked before either is read, so a typo in the second is not found minutes later.
+        check_capture_file(baseline, "baseline")
+        check_capture_file(inflated, "inflated")
+        base, infl = load_capture(baseline, what="baseline"), load_capture(inflated, what="inflated")
     real = measure_heights(find_markers(base), find_markers(infl), spec.diameter_voxels, spec.voxel_size_m)
     result = simulate(designs[trial], spec=spec, device=device, check=True)
     report = transfer(real, result.top[0], spec)

@@ -24,7 +24,8 @@ import numpy as np
 
 from sim import RelaxConfig, SheetSpec
 from sim.fibers import fiber_mask
-from sim.targets import load_target
+from sim.metrics import simulation_error
+from sim.targets import alignment_for, load_target, scoring
 
 from . import plots
 from .evaluate import Evaluator, genome_to_pattern
@@ -40,6 +41,61 @@ def package_version() -> str:
         return version("fibersheet")
     except PackageNotFoundError:
         return "unknown"
+
+
+# What a sheet typically costs the simulator, for the estimate printed when a run starts. On the CPU one core
+# spends about 6.9 s on a 50-voxel sheet (0.29 sheets/s on the 2-vCPU machine of bench/NOTES.md), and the
+# cost grows about as n^3.4 (voxels times the steps to settle: 0.3 s a sheet on two cores at 25 voxels),
+# plus a share per sheet for building and reading it. A GPU: the H100's GA study, 6,841 sheets in 42 s.
+CPU_CORE_S_50 = 6.9
+CPU_EXPONENT = 3.4
+CPU_OVERHEAD_S = 0.1
+GPU_S_50 = 0.006
+
+
+def planned_sheets(method, budget: int | None = None) -> int:
+    """About how many sheets a run simulates: every trial's first generation and its later ones (repeats that
+    the memo saves are not foreseen), stopped by ``budget`` (over all trials, as ``evolve`` takes it)."""
+    c = method.config
+    per_trial = c.population + (c.generations - 1) * method.new_per_generation
+    total = c.trials * per_trial
+    return total if budget is None else min(total, budget)
+
+
+def gpu_seconds(sheets: int, diameter: int, gpus: int = 1) -> float:
+    # A small sheet does not fill a GPU: below a quarter of the 50-voxel cost the launches dominate.
+    return sheets * GPU_S_50 * max((diameter / 50) ** CPU_EXPONENT, 0.25) / gpus
+
+
+def cpu_seconds(sheets: int, diameter: int, cores: int) -> float:
+    return sheets * (CPU_CORE_S_50 * (diameter / 50) ** CPU_EXPONENT + CPU_OVERHEAD_S) / cores
+
+
+def human_duration(seconds: float) -> str:
+    if seconds < 90:
+        return "about a minute" if seconds > 40 else "under a minute"
+    if seconds < 90 * 60:
+        return f"about {seconds / 60:.0f} minutes"
+    return f"about {seconds / 3600:.1f} hours"
+
+
+def run_estimate(method, spec: SheetSpec, device: str, budget: int | None = None, cores: int | None = None) -> str:
+    """One line for the start of a run: how many sheets, and typically how long they take on ``device``."""
+    from sim.devices import resolve_devices, usable_cores
+
+    sheets, n = planned_sheets(method, budget), spec.diameter_voxels
+    devices = resolve_devices(device)
+    if devices[0].startswith("cuda"):
+        return (f"about {sheets:,} {n}-voxel sheets to simulate: typically "
+                f"{human_duration(gpu_seconds(sheets, n, len(devices)))} on {len(devices)} GPU(s)")
+    cores = cores or usable_cores()
+    seconds = cpu_seconds(sheets, n, cores)
+    line = f"about {sheets:,} {n}-voxel sheets to simulate: typically {human_duration(seconds)} on the CPU " \
+           f"({cores} cores)"
+    if seconds > 1800:
+        line += (f". A CUDA GPU takes {human_duration(gpu_seconds(sheets, n))} (--device cuda); --quick takes "
+                 f"{human_duration(cpu_seconds(160, 25, cores))} here")
+    return line
 
 
 def save_checkpoint(path: Path, state):
@@ -60,6 +116,16 @@ def load_checkpoint(path: Path):
     return state
 
 
+def read_config(run: Path) -> dict:
+    """A run folder's config.json, with an older folder's "ga" key read as "search"."""
+    config = json.loads((Path(run) / "config.json").read_text())
+    if "search" not in config and "ga" in config:
+        config["search"] = config.pop("ga")
+    # Before "scoring" was written, every target was scored by the literal Eq. 1.
+    config.setdefault("scoring", scoring(None))
+    return config
+
+
 def _write_json(path: Path, obj):
     tmp = path.with_name(path.name + ".partial")
     tmp.write_text(json.dumps(obj, indent=1))
@@ -67,30 +133,39 @@ def _write_json(path: Path, obj):
 
 
 def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
-           device: str = "cpu", resume: bool = False, progress: bool = True, budget: int | None = None) -> dict:
+           device: str = "cpu", resume: bool = False, progress: bool = True, budget: int | None = None,
+           label: str | None = None) -> dict:
     """Run (or resume) an optimizer (GA, CMAES, AFPO: anything with start/step/best); returns best.json's summary.
 
     budget: stop before a generation would take the simulated sheets past this many.
+    label: what the progress bar says is running (default: the method's name).
     """
     ga = method.config
     from tqdm import tqdm
 
     out = Path(out)
     checkpoint = out / "checkpoint.pkl"
-    settings = {"method": method.name, "target": str(target), "sheet": spec.to_dict(), "ga": ga.to_dict(),
-                "relax": relax.to_dict(), "budget": budget, "device": device, "version": package_version()}
+    # The optimizer's settings are under "search" (runs before 0.2 called them "ga", whatever the method).
+    align = alignment_for(target)
+    settings = {"method": method.name, "target": str(target), "sheet": spec.to_dict(), "search": ga.to_dict(),
+                "relax": relax.to_dict(), "budget": budget, "scoring": scoring(align), "device": device,
+                "version": package_version()}
     if resume:
         if not checkpoint.exists():
             raise RunError(f"{out}: nothing to resume (no checkpoint.pkl); start without --resume")
-        saved = json.loads((out / "config.json").read_text())
-        diff = [k for k in ("method", "target", "sheet", "ga", "relax", "budget") if saved.get(k) != settings[k]]
+        saved = read_config(out)
+        diff = [k for k in ("method", "target", "sheet", "search", "relax", "budget", "scoring")
+                if saved.get(k) != settings[k]]
         if diff:
-            raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started with")
+            hint = ("; this version scores a user's target with the offset and tilt between sheet and target "
+                    "removed, so a run begun before it cannot go on: start a new one") if "scoring" in diff else ""
+            raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started "
+                           f"with{hint}")
     elif out.exists() and any(out.iterdir()):
         raise RunError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
 
     target_map = load_target(target, spec, relax, device)  # validated before anything is written
-    evaluator = Evaluator(target_map, spec, relax, device)
+    evaluator = Evaluator(target_map, spec, relax, device, align=align)
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         _write_json(out / "config.json", settings)
@@ -135,8 +210,8 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
             return False
         return budget is None or state.evaluations + ga.trials * method.new_per_generation <= budget
 
-    with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{method.name} generations", unit="gen",
-              disable=not progress) as bar:
+    with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{label or method.name} generations",
+              unit="gen", disable=not progress) as bar:
         bar.set_postfix(best=f"{best_error():.2%}")
         while more():
             started = time.perf_counter()
@@ -147,12 +222,12 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
             bar.update(1)
             bar.set_postfix(best=f"{best_error():.2%}")
     writer.close()
-    summary = write_results(out, state, target_map, spec, ga, method)
+    summary = write_results(out, state, target_map, spec, ga, method, align)
     _write_json(out / "status.json", {"state": "complete", "generations": ga.generations})
     return summary
 
 
-def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method) -> dict:
+def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method, align=None) -> dict:
     _write_json(out / "history.json", state.history)
     with open(out / "history.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(state.history[0]))
@@ -164,10 +239,14 @@ def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method) -> 
     for t, (b, pattern) in enumerate(zip(best, patterns)):
         effective = {face: sum(1 for f in getattr(pattern, face) if fiber_mask(f, spec.diameter_voxels).any())
                      for face in ("top", "bottom")}
-        designs.append({"trial": t, "error": b["error"], **pattern.to_dict(), "fibers_on_disc": effective})
+        design = {"trial": t, "error": b["error"], **pattern.to_dict(), "fibers_on_disc": effective}
+        if align is not None and np.isfinite(b["error"]):  # a user's target: the literal Eq. 1 beside it
+            design["error_eq1"] = float(simulation_error(b["top"], target_map))
+        designs.append(design)
     overall = int(np.argmin([d["error"] for d in designs]))
     summary = {"method": method.name, "best_trial": overall, "best_error": designs[overall]["error"],
-               "evaluations": state.evaluations, "generations": state.generation + 1, "designs": designs}
+               "evaluations": state.evaluations, "generations": state.generation + 1, "designs": designs,
+               "align": align, "sheet": spec.to_dict()}
     front = getattr(method, "front", lambda s: None)(state)
     if front is not None:
         summary["pareto_fronts"] = front
@@ -178,7 +257,7 @@ def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method) -> 
     titles = [f"trial {t} ({d['error']:.2%})" for t, d in enumerate(designs)]
     n = spec.diameter_voxels
     plots.fiber_layouts(out / "fibers.png", patterns, n, titles)
-    plots.height_comparison(out / "heights.png", target_map, tops, patterns, titles)
+    plots.height_comparison(out / "heights.png", target_map, tops, patterns, titles, align)
     gens = sorted({row["generation"] for row in state.history})
     best = np.array([[row["best_error"] for row in state.history if row["trial"] == t] for t in range(ga.trials)])
     plots.error_curve(out / "error.png", gens, best)

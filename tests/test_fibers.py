@@ -49,10 +49,10 @@ def test_json_round_trip_and_fiber_reference_file():
 
     p = hand_saddle(50)
     assert FiberPattern.from_dict(json.loads(json.dumps(p.to_dict()))) == p
-    path = REFERENCE / "fibers.json"
-    if path.exists():
-        ref = json.loads(path.read_text())["hand_saddle"]
-        assert [list(f) for f in p.top] == ref["top_face_fibers_x0y0x1y1"]
+    for run, n in (("hand_saddle", 50), ("hand_saddle_d25", 25)):
+        ref = json.loads((REFERENCE / "fibers.json").read_text())[run]
+        assert [list(f) for f in hand_saddle(n).top] == ref["top_face_fibers_x0y0x1y1"]
+        assert [list(f) for f in hand_saddle(n).bottom] == ref["bottom_face_fibers_x0y0x1y1"]
 
 
 @pytest.mark.parametrize("design, message", [
@@ -103,3 +103,58 @@ def test_fibers_outside_the_disc_are_clipped():
     corner = FiberPattern(top=((0, 0, 3, 0),))  # all four points lie outside the disc
     assert corner.mask("top").sum() == 0
     assert (material_map(corner, 50)[2] != 3).all()
+
+
+def test_a_design_file_knows_its_sheet(tmp_path):
+    from sim import SheetSpec
+    from sim.designs import read_design_file
+
+    one = tmp_path / "design.json"  # as `fibersheet design --out` writes it
+    one.write_text(json.dumps({**hand_saddle(25).to_dict(), "error": 0.1, "sheet": SheetSpec(diameter_voxels=25)
+                               .to_dict()}))
+    found = read_design_file(one)
+    assert found.recorded and found.sheet.diameter_voxels == 25 and found.designs == [hand_saddle(25)]
+    assert read_design_file(one, {"active_growth": 0.3}, 25).sheet == SheetSpec(diameter_voxels=25)
+    with pytest.raises(DesignError, match="active_growth 0.2 \\(the design's: 0.3\\)"):
+        read_design_file(one, {"active_growth": 0.2})
+    with pytest.raises(DesignError, match="made for a 25-voxel sheet .* diameter 50 contradicts it"):
+        read_design_file(one, diameter=50)
+    bare = tmp_path / "bare.json"
+    bare.write_text(json.dumps(hand_saddle(25).to_dict()))
+    found = read_design_file(bare)
+    assert not found.recorded and found.sheet == SheetSpec() and "does not say" in found.source
+    assert read_design_file(bare, diameter=25).sheet.diameter_voxels == 25
+    with pytest.raises(DesignError, match="is a folder"):
+        read_design_file(tmp_path)
+
+
+def test_figures_clip_fibers_share_one_scale_and_say_which_face_is_which(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from sim import SheetSpec, simulate
+    from sim.plot import draw_fibers, heights_figure
+
+    n = 15
+    corner_to_corner = FiberPattern(top=((0, 0, 14, 14), (0, 0, 1, 0)), bottom=((0, 7, 14, 7),))
+    fig, ax = plt.subplots()
+    draw_fibers(ax, corner_to_corner, n)
+    lines = ax.get_lines()
+    assert len(lines) == 2  # the corner fiber (0,0)-(1,0) misses the disc and is not drawn
+    for line in lines:
+        r = np.hypot(line.get_xdata() - 7, line.get_ydata() - 7)
+        assert r.max() <= n / 2 + 1e-9  # never past the disc's edge
+    plt.close(fig)
+    result = simulate([hand_saddle(n), FiberPattern()], spec=SheetSpec(diameter_voxels=n))
+    fig = heights_figure([result.top[0], result.top[1], np.full((n, n), np.nan)], ["saddle", "flat", "diverged"],
+                         [hand_saddle(n), FiberPattern(), FiberPattern()])
+    panels = [a for a in fig.axes if a.images]
+    clims = {a.images[0].get_clim() for a in panels}
+    assert len(clims) == 1  # one scale for the batch: the flat sheet is not saturated on its own
+    lo, hi = clims.pop()
+    assert lo == -hi and hi == pytest.approx(1e3 * np.nanmax(np.abs(result.top[0])))
+    legend = [t.get_text() for t in panels[0].get_legend().get_texts()]
+    assert legend == ["top fibers", "bottom fibers"]
+    fig.canvas.draw()
+    for a in panels:
+        assert all(float(t).is_integer() for t in a.get_xticks()) and all(float(t).is_integer() for t in a.get_yticks())
+    plt.close(fig)

@@ -164,7 +164,9 @@ def test_quick_preset_writes_the_whole_run_folder(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "simulation error" in proc.stdout and str(out) in proc.stdout
     config = json.loads((out / "config.json").read_text())
-    assert config["ga"]["population"] == 10 and config["sheet"]["diameter_voxels"] == 25 and config["device"] == "cpu"
+    assert config["search"]["population"] == 10 and "ga" not in config
+    assert config["sheet"]["diameter_voxels"] == 25 and config["device"] == "cpu"
+    assert config["scoring"]["align"] is None  # the paper's saddle: Eq. 1 as written
     assert json.loads((out / "status.json").read_text())["state"] == "complete"
     best = json.loads((out / "best.json").read_text())
     assert len(best["designs"]) == 1 and len(best["designs"][0]["top"]) == 5
@@ -217,8 +219,14 @@ def test_report_tables_from_run_folders(tmp_path):
     assert "| 5 |" in text and "17.98" in text and "16.33" in text
     best = json.loads((out / "best.json").read_text())
     assert f"{best['designs'][0]['error']:.2%}" in text
-    proc = cli("report", str(tmp_path / "nothing"))
-    assert proc.returncode == 2 and "not a finished run folder" in proc.stderr
+    # A 15-voxel run of 2 fibers is not the paper's protocol, and the report says so beside the paper's numbers.
+    assert "**Not the paper's protocol**" in text and "15-voxel sheet (paper: 50)" in text
+    assert "population 5 (paper: 20)" in text and "2 fibers per face (paper: 5)" in text
+    assert "the hand design scores 0 % on it" in text
+    proc = cli("report", str(out), str(tmp_path / "nothing"), str(tmp_path))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"{tmp_path / 'nothing'}: not a finished run folder" in proc.stderr
+    assert f"{tmp_path}: not a finished run folder (no config.json or best.json)" in proc.stderr
 
 
 def test_random_control_is_seeded_and_in_the_papers_range():
@@ -236,3 +244,41 @@ def test_an_older_checkpoint_with_tops_in_its_memo_still_loads(tmp_path, evaluat
     state.memo[0] = {k: (v, np.zeros((15, 15))) for k, v in errors.items()}
     (tmp_path / "checkpoint.pkl").write_bytes(pickle.dumps(state))
     assert load_checkpoint(tmp_path / "checkpoint.pkl").memo[0] == errors
+
+
+def test_a_run_folder_of_before_the_search_key_still_resumes(tmp_path):
+    from optim.ga import GA
+    from optim.run import RunError, evolve
+
+    out = tmp_path / "run"
+    settings = dict(fibers_per_face=1, population=2, generations=2, seed=5)
+    first = evolve(out, "saddle", GA(GAConfig(**settings)), TINY, progress=False)
+    config = json.loads((out / "config.json").read_text())
+    config["ga"] = config.pop("search")  # as 0.1 wrote it
+    (out / "config.json").write_text(json.dumps(config))
+    again = evolve(out, "saddle", GA(GAConfig(**settings)), TINY, resume=True, progress=False)
+    assert again["designs"] == first["designs"]
+    with pytest.raises(RunError, match="different settings \\(search\\)"):
+        evolve(out, "saddle", GA(GAConfig(**{**settings, "population": 3})), TINY, resume=True, progress=False)
+
+
+def test_a_users_target_is_scored_with_offset_and_tilt_removed_and_both_errors_reported(tmp_path):
+    from sim.targets import unit_coords
+
+    x, y = unit_coords(15)
+    target = saddle(TINY) + 5e-3 + 2e-3 * x  # the saddle with a zero and a tilt of its own
+    path = tmp_path / "shifted.npy"
+    np.save(path, target)
+    out = tmp_path / "run"
+    proc = cli("evolve", "--target", str(path), "--diameter", "15", "--population", "4", "--generations", "2",
+               "--trials", "1", "--fibers-per-face", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "offset and tilt to the target removed" in proc.stdout and "literal Eq. 1" in proc.stdout
+    assert json.loads((out / "config.json").read_text())["scoring"]["align"] == "plane"
+    best = json.loads((out / "best.json").read_text())
+    assert best["align"] == "plane" and best["sheet"]["diameter_voxels"] == 15
+    top = np.load(out / "best_heights.npz")["heights"][0]
+    design = best["designs"][0]
+    assert design["error"] == pytest.approx(simulation_error(top, target, align="plane"))
+    assert design["error_eq1"] == pytest.approx(simulation_error(top, target))
+    assert abs(design["error_eq1"] - design["error"]) > 0.01  # the two measures differ here

@@ -113,6 +113,15 @@ def test_ppo_trains_through_the_cli_and_design_loads_it(tmp_path):
     assert "design in" in proc.stdout and "simulated error" in proc.stdout
     design = json.loads(design_json.read_text())
     assert len(design["top"]) == 5 and len(design["bottom"]) == 5 and design["error"] > 0
+    assert design["sheet"]["diameter_voxels"] == 15
+    # Without --out the design is printed; either file then takes the policy's 15-voxel sheet by itself.
+    proc = cli("design", "--policy", str(out / "model_seed0.zip"), "--target", "monkey_saddle")
+    assert proc.returncode == 0, proc.stderr
+    printed = json.loads(proc.stdout[proc.stdout.index("{"):])
+    assert printed["top"] == design["top"] and printed["sheet"] == design["sheet"]
+    for path in (design_json, out / "best.json"):
+        proc = cli("simulate", str(path))
+        assert proc.returncode == 0 and "sheet: 15 voxels" in proc.stdout, proc.stderr
     # A policy for the 15-voxel sheet does not fit the 50-voxel env: a clear error.
     wrong = tmp_path / "other"
     wrong.mkdir()
@@ -148,6 +157,18 @@ def test_compare_quick_writes_every_output(tmp_path):
     assert "| saddle | cmaes |" in text and "| monkey_saddle | ppo |" in text
     for t in ("saddle", "monkey_saddle"):
         assert (out / f"{t}.png").read_bytes()[:4] == b"\x89PNG"
+    # Nothing but what a user should read: no numpy warnings, bars that say what runs, where the files went.
+    assert "Warning" not in proc.stderr and "All-NaN" not in proc.stderr and "empty slice" not in proc.stderr
+    assert "monkey_saddle cmaes" in proc.stderr and "saddle ppo seed 1" in proc.stderr
+    assert f"results in {out}" in proc.stdout
+    # report reads the RL folder and, given the compare folder, each of its runs.
+    report = tmp_path / "report.md"
+    proc = cli("report", str(out / "saddle" / "ppo"), "--out", str(report))
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert "method ppo (paper: its GA)" in report.read_text()
+    proc = cli("report", str(out), "--out", str(report))
+    assert proc.returncode == 0, proc.stderr
+    assert report.read_text().count("## saddle (") == 4 and report.read_text().count("## monkey_saddle (") == 4
 
 
 @pytest.mark.parametrize("args, message", [
