@@ -129,7 +129,7 @@ SMALL_RUN = ["evolve", "--diameter", "15", "--population", "5", "--generations",
              "--fibers-per-face", "2", "--seed", "4"]
 
 
-@pytest.mark.parametrize("method", ["ga", "cmaes"])
+@pytest.mark.parametrize("method", ["ga", "cmaes", "memetic"])
 def test_kill_and_resume_gives_the_uninterrupted_result(tmp_path, method):
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     run = SMALL_RUN + ["--method", method]
@@ -164,7 +164,8 @@ def test_quick_preset_writes_the_whole_run_folder(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "simulation error" in proc.stdout and str(out) in proc.stdout
     config = json.loads((out / "config.json").read_text())
-    assert config["search"]["population"] == 10 and "ga" not in config
+    # The default method is the memetic search; its quick preset spends 16 sheets a generation.
+    assert config["method"] == "memetic" and config["search"]["population"] == 16 and "ga" not in config
     assert config["sheet"]["diameter_voxels"] == 25 and config["device"] == "cpu"
     assert config["scoring"]["align"] is None  # the paper's saddle: Eq. 1 as written
     assert json.loads((out / "status.json").read_text())["state"] == "complete"

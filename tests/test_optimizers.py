@@ -142,6 +142,20 @@ def test_bad_policy_files_are_clear_errors(tmp_path):
     assert proc.returncode == 2 and "not a stable-baselines3 policy" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_compare_runs_the_batched_methods_on_their_budget(tmp_path):
+    out = tmp_path / "cmp"
+    proc = cli("compare", "--quick", "--targets", "saddle", "--methods", "memetic,ngopt", "--budget", "48",
+               "--seeds", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    rows = {r["method"]: r for r in json.loads((out / "compare.json").read_text())}
+    assert set(rows) == {"memetic", "ngopt"}
+    # The memetic search never simulates a sheet twice, so it spends its budget to the sheet.
+    assert rows["memetic"]["evaluations"] == 2 * 48 and rows["ngopt"]["evaluations"] <= 2 * 48
+    for r in rows.values():
+        assert len(r["errors"]) == 2 and 0 < r["best_error"] <= r["mean_error"] < 2
+    assert "Warning" not in proc.stderr and "Traceback" not in proc.stderr
+
+
 def test_compare_quick_writes_every_output(tmp_path):
     out = tmp_path / "cmp"
     proc = cli("compare", "--quick", "--targets", "saddle,monkey_saddle", "--methods", "ga,cmaes,afpo,ppo",
