@@ -20,6 +20,12 @@ PAPER = {
     "monkey_saddle": {"mean": 0.1113, "best": 0.1016, "hausdorff": 12.95, "per_design": [0.1157, 0.1166, 0.1016]},
 }
 PAPER_RANDOM = {5: 17.98, 7: 16.33}
+# The best error any method has reached on the paper's 50-voxel sheet with the paper's fiber counts, and
+# with how many sheets (bench/NOTES.md, "Design quality"): an upper bound on what this physics allows.
+FLOOR = {
+    "saddle": {"error": 0.0313, "how": "memetic search, best of 5 seeds x 2,400 sheets"},
+    "monkey_saddle": {"error": 0.3959, "how": "memetic search, best of 7 runs of 2,400 sheets"},
+}
 
 
 def pairwise_hausdorff(patterns, n):
@@ -176,6 +182,10 @@ def report(run_dirs, seed: int = 0) -> str:
                      f"| mean | {np.mean(errors):.2%} | |")
         lines.append(f"| best | {np.min(errors):.2%} | {paper['best']:.2%} |" if paper else
                      f"| best | {np.min(errors):.2%} | |")
+        floor = FLOOR.get(target)
+        if floor and n == 50 and k == (7 if target == "monkey_saddle" else 5) and not aligned:
+            lines += ["", f"The best error any method has reached for this target on this sheet: "
+                          f"{floor['error']:.2%} ({floor['how']}; bench/NOTES.md)."]
         patterns = info["patterns"]
         if len(patterns) > 1:
             h = pairwise_hausdorff(patterns, n)
