@@ -14,7 +14,7 @@ import cma
 import numpy as np
 
 from .evaluate import Evaluator
-from .ga import SearchConfig, evaluate_new, record_history, trial_rngs
+from .ga import SearchConfig, evaluate_new, finish_generation, kept_best, trial_rngs
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -81,17 +81,8 @@ class CMAES:
         for t, es in enumerate(state.strategies):
             # A diverged sheet (inf) is told as a large finite error, which pycma needs.
             es.tell(list(xs[t]), list(np.where(np.isfinite(errors[t]), errors[t], 1e3)))
-            k = int(np.argmin(errors[t]))
-            # Only a new genome can beat the best so far, so a repeat's top (NaN here) is never taken.
-            if errors[t, k] < state.best_errors[t]:
-                state.best_errors[t], state.best_genomes[t] = errors[t, k], genomes[t][k]
-                state.best_tops[t] = tops[t, k]
-        state.generation += 1
-        state.evaluations += new
-        record_history(state.history, state.generation, state.best_errors, errors, state.evaluations)
-        return state
+        return finish_generation(state, genomes, errors, tops, new)
 
     def best(self, state: CMAState) -> list[dict]:
-        return [{"genome": state.best_genomes[t], "error": float(state.best_errors[t]), "top": state.best_tops[t]}
-                for t in range(len(state.best_errors))]
+        return kept_best(state)
 

@@ -53,6 +53,26 @@ def record_history(history: list, generation: int, best: np.ndarray, errors: np.
                         "evaluations": evaluations})
 
 
+def finish_generation(state, genomes, errors, tops, new: int):
+    """For methods that keep each trial's best apart (best_errors, best_genomes, best_tops): take a
+    generation's lowest error where it beats the best so far, count its new sheets, record its history.
+    Only a new genome can beat the best so far, so a repeat's top (NaN from evaluate_new) is never taken."""
+    for t in range(len(errors)):
+        k = int(np.argmin(errors[t]))
+        if errors[t, k] < state.best_errors[t]:
+            state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[t, k], genomes[t][k], tops[t, k]
+    state.generation += 1
+    state.evaluations += new
+    record_history(state.history, state.generation, state.best_errors, errors, state.evaluations)
+    return state
+
+
+def kept_best(state) -> list[dict]:
+    """Per trial: the best genome so far, its error and top heights, from best_genomes/_errors/_tops."""
+    return [{"genome": state.best_genomes[t], "error": float(state.best_errors[t]), "top": state.best_tops[t]}
+            for t in range(len(state.best_errors))]
+
+
 def trial_rngs(seed: int, trials: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(trials)]
 

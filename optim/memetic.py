@@ -27,7 +27,7 @@ from sim.fibers import fiber_mask
 from sim.grid import disc_mask
 
 from .evaluate import Evaluator
-from .ga import SearchConfig, record_history, trial_rngs
+from .ga import SearchConfig, kept_best, record_history, trial_rngs
 
 MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop", "face", "cross", "add", "add_axis",
          "remove")
@@ -477,5 +477,4 @@ class Memetic:
         state.pool[t], state.pool_errors[t], state.pool_tops[t] = genomes[keep], errs[keep], tps[keep]
 
     def best(self, state: MemeticState) -> list[dict]:
-        return [{"genome": state.best_genomes[t], "error": float(state.best_errors[t]), "top": state.best_tops[t]}
-                for t in range(len(state.best_errors))]
+        return kept_best(state)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .evaluate import Evaluator
-from .ga import SearchConfig, evaluate_new, record_history
+from .ga import SearchConfig, evaluate_new, finish_generation, kept_best
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -76,16 +76,7 @@ class NGOpt:
         for t, opt in enumerate(state.optimizers):
             for cand, err in zip(asked[t], errors[t]):
                 opt.tell(cand, float(err) if np.isfinite(err) else 1e3)
-            k = int(np.argmin(errors[t]))
-            # Only a new genome can beat the best so far, so a repeat's top (NaN here) is never taken.
-            if errors[t, k] < state.best_errors[t]:
-                state.best_errors[t], state.best_genomes[t] = errors[t, k], genomes[t][k]
-                state.best_tops[t] = tops[t, k]
-        state.generation += 1
-        state.evaluations += new
-        record_history(state.history, state.generation, state.best_errors, errors, state.evaluations)
-        return state
+        return finish_generation(state, genomes, errors, tops, new)
 
     def best(self, state: NGState) -> list[dict]:
-        return [{"genome": state.best_genomes[t], "error": float(state.best_errors[t]), "top": state.best_tops[t]}
-                for t in range(len(state.best_errors))]
+        return kept_best(state)
