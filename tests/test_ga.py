@@ -283,3 +283,28 @@ def test_a_users_target_is_scored_with_offset_and_tilt_removed_and_both_errors_r
     assert design["error"] == pytest.approx(simulation_error(top, target, align="plane"))
     assert design["error_eq1"] == pytest.approx(simulation_error(top, target))
     assert abs(design["error_eq1"] - design["error"]) > 0.01  # the two measures differ here
+
+
+def test_report_gives_the_floor_for_a_paper_target_on_the_papers_sheet(tmp_path):
+    """The best error any method reached (bench/NOTES.md) stands beside a 50-voxel saddle run."""
+    from optim.report import FLOOR, report
+    from sim import SheetSpec, hand_saddle
+
+    run = tmp_path / "run"
+    run.mkdir()
+    config = {"method": "memetic", "target": "saddle", "sheet": SheetSpec().to_dict(), "device": "cpu",
+              "search": {"fibers_per_face": 5, "population": 48, "generations": 50, "trials": 2, "seed": 0},
+              "scoring": {"align": None}}
+    (run / "config.json").write_text(json.dumps(config))
+    hand = hand_saddle(50).to_dict()
+    shifted = {"top": [[0, 13, 49, 13]], "bottom": [[13, 0, 13, 49]]}
+    (run / "best.json").write_text(json.dumps({"evaluations": 4800, "designs": [
+        {"error": 0.05, **hand}, {"error": 0.04, **shifted}]}))
+    text = report([run])
+    assert f"{FLOOR['saddle']['error']:.2%}" in text and "best error any method has reached" in text
+    # A 25-voxel run is another sheet: no floor is claimed for it.
+    config["sheet"] = SheetSpec(diameter_voxels=25).to_dict()
+    (run / "config.json").write_text(json.dumps(config))
+    (run / "best.json").write_text(json.dumps({"evaluations": 4800, "designs": [
+        {"error": 0.05, **hand_saddle(25).to_dict()}, {"error": 0.04, **hand_saddle(25).to_dict()}]}))
+    assert "best error any method has reached" not in report([run])
