@@ -47,6 +47,7 @@ class NGOpt:
     name = "ngopt"
 
     def __init__(self, config: NGConfig):
+        _nevergrad()  # a missing extra is reported before a run folder is made
         self.config = config
 
     @property

@@ -221,3 +221,11 @@ def test_sac_trains_on_the_box_actions(tmp_path):
     summary = train(tmp_path / "sac", "saddle", budget=8, algo="sac", spec=TINY, num_envs=4, progress=False)
     assert summary["method"] == "sac" and summary["evaluations"] == 8
     assert (tmp_path / "sac" / "model_seed0.zip").exists()
+
+
+def test_ngopt_without_nevergrad_says_how_to_install_it(tmp_path):
+    code = ("import sys; sys.modules['nevergrad'] = None; from fibersheet.cli import main; "
+            f"sys.exit(main(['evolve', '--quick', '--method', 'ngopt', '--out', r'{tmp_path / 'r'}']))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 2 and 'pip install -e ".[ngopt]"' in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "r").exists()
