@@ -8,8 +8,14 @@ an axis-aligned fiber is one continuous strain limiter while a stepped one is se
 through soft voxels. Hence, beside the paper's endpoint redraw, there are moves that snap a fiber onto a
 row or a column, extend it to the rim, lay a fresh row or column fiber, nudge one endpoint or the whole
 fiber by a voxel or two, drop a fiber off the disc, move it to the other face, and recombine two pool
-designs fiber by fiber. When a trial's best has not improved for ``patience`` generations the pool
-restarts from fresh designs (the best so far is kept apart and reported).
+designs fiber by fiber. Three more are steered by a curvature guide (``curvature_need``): a top fiber curls
+the sheet up along itself and a bottom fiber down, so the principal curvatures the target still lacks say
+where a fiber is missing, on which face and along which direction ('add', 'add_axis'), or which fiber
+works against it ('remove'); the guide also decides which fiber the other moves change. A ``polish``
+share of every generation tries the best design's untried one-voxel neighbours. When a trial's best has
+not improved for ``patience`` generations the pool restarts from fresh designs (the best so far is kept
+apart and reported); fresh designs come from three priors (the paper's uniform draw, rows and columns,
+and the guide on the flat sheet).
 
 Two genomes that put fibers on the same voxels are the same sheet, so designs are keyed by their fiber
 masks: no sheet is simulated twice, and every generation simulates exactly ``population`` new sheets per
