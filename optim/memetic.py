@@ -383,6 +383,18 @@ class Memetic:
         weights = self._weights(state.successes[t], state.uses[t])
         guides = {}
         kids, parents, moves, seen = [], [], [], set()
+
+        def take(child, parent, used) -> bool:
+            """Add the child unless its sheet was simulated already or is in this generation."""
+            key = design_key(child, n)
+            if key in memo or key in seen:
+                return False
+            seen.add(key)
+            kids.append(child)
+            parents.append(parent)
+            moves.append(used)
+            return True
+
         if len(pool):
             # The best's untried one-voxel neighbours, in a random order, fill the polish share.
             best = int(order[0])
@@ -390,13 +402,7 @@ class Memetic:
             for child in near[rng.permutation(len(near))]:
                 if len(kids) >= int(c.polish * c.population):
                     break
-                key = design_key(child, n)
-                if key in memo or key in seen:
-                    continue
-                seen.add(key)
-                kids.append(child)
-                parents.append(best)
-                moves.append([])
+                take(child, best, [])
         while len(kids) < c.population:
             for _ in range(100):
                 if len(pool) == 0:
@@ -412,18 +418,10 @@ class Memetic:
                     child = pool[parent]
                     for i in used:
                         child = apply_move(MOVES[i], rng, child, n, mate, guides[parent])
-                key = design_key(child, n)
-                if key not in memo and key not in seen:
+                if take(child, parent, used):
                     break
             else:  # a pool whose every neighbour was simulated already: a fresh design instead
-                child, parent, used = self._fresh(rng, flat, n), -1, []
-                key = design_key(child, n)
-                if key in memo or key in seen:
-                    continue
-            seen.add(key)
-            kids.append(child)
-            parents.append(parent)
-            moves.append(used)
+                take(self._fresh(rng, flat, n), -1, [])
         return np.stack(kids), parents, moves
 
     def start(self, evaluator: Evaluator) -> MemeticState:

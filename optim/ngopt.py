@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .cmaes import to_genomes
 from .evaluate import Evaluator
 from .ga import SearchConfig, evaluate_new, finish_generation, kept_best
 
@@ -71,8 +72,7 @@ class NGOpt:
     def step(self, state: NGState, evaluator: Evaluator) -> NGState:
         c, n = self.config, evaluator.spec.diameter_voxels
         asked = [[opt.ask() for _ in range(c.population)] for opt in state.optimizers]
-        genomes = [np.clip(np.rint([a.value for a in cands]), 0, n - 1).astype(np.int64)
-                   .reshape(c.population, 2, c.fibers_per_face, 4) for cands in asked]
+        genomes = [to_genomes(np.array([a.value for a in cands]), c.fibers_per_face, n) for cands in asked]
         errors, tops, new = evaluate_new(state.memo, genomes, evaluator, n)
         for t, opt in enumerate(state.optimizers):
             for cand, err in zip(asked[t], errors[t]):
