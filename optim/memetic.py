@@ -349,8 +349,21 @@ class MemeticState:
 class Memetic:
     name = "memetic"
 
-    def __init__(self, config: MemeticConfig):
+    def __init__(self, config: MemeticConfig, initial: np.ndarray | None = None):
+        """initial: designs (j, 2, k, 4) that every trial's first generation simulates before its fresh ones,
+        for example a learned policy's design to refine; j must not exceed the population."""
         self.config = config
+        self.initial = None
+        if initial is not None:
+            initial = np.asarray(initial, dtype=np.int64)
+            if initial.ndim == 3:
+                initial = initial[None]
+            k = config.fibers_per_face
+            if initial.ndim != 4 or initial.shape[1:] != (2, k, 4):
+                raise ValueError(f"initial designs must have shape (j, 2, {k}, 4), got {initial.shape}")
+            if len(initial) > config.population:
+                raise ValueError(f"{len(initial)} initial designs do not fit a generation of {config.population}")
+            self.initial = initial
 
     @property
     def new_per_generation(self) -> int:
@@ -395,6 +408,9 @@ class Memetic:
             moves.append(used)
             return True
 
+        if state.generation < 0 and self.initial is not None:
+            for child in self.initial:
+                take(child, -1, [])
         if len(pool):
             # The best's untried one-voxel neighbours, in a random order, fill the polish share.
             best = int(order[0])
@@ -427,6 +443,8 @@ class Memetic:
     def start(self, evaluator: Evaluator) -> MemeticState:
         c, n = self.config, evaluator.spec.diameter_voxels
         T, k, m = c.trials, c.fibers_per_face, len(MOVES)
+        if self.initial is not None and np.any((self.initial < 0) | (self.initial >= n)):
+            raise ValueError(f"an initial design has an endpoint off the {n}-voxel grid")
         empty = [np.zeros((0, 2, k, 4), np.int64) for _ in range(T)]
         state = MemeticState(-1, empty, [np.zeros(0) for _ in range(T)], [np.zeros((0, n, n)) for _ in range(T)],
                              np.zeros((T, 2, k, 4), np.int64), np.full(T, np.inf), np.zeros((T, n, n)),

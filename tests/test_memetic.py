@@ -154,3 +154,17 @@ def test_fiber_masks_of_the_moves_use_the_disc():
     for _ in range(20):
         child = apply_move("drop", rng, genome, 25, genome)
         assert sum(fiber_mask(f, 25).sum() for f in child.reshape(-1, 4)) == 25
+
+
+def test_initial_design_is_simulated_first(axis_target):
+    """A design handed in (a policy's, to refine) is in the first generation, so the run starts from it."""
+    known = np.array([[[0, 4, 14, 4], [0, 10, 14, 10], [0, 0, 0, 0]], [[7, 0, 7, 14], [0, 0, 0, 0], [0, 0, 0, 0]]])
+    evaluator = Evaluator(axis_target, TINY)
+    method = Memetic(MemeticConfig(fibers_per_face=3, population=8, seed=0), initial=known)
+    state = method.start(evaluator)
+    assert state.evaluations == 8
+    assert state.best_errors[0] < 0.01
+    with pytest.raises(ValueError, match="off the 15-voxel grid"):
+        Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known + 20).start(evaluator)
+    with pytest.raises(ValueError, match="shape"):
+        Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known[:, :2])
