@@ -68,8 +68,12 @@ class Evaluator:
         self.sim_seconds += time.perf_counter() - t0
         self.steps_max = max(self.steps_max, int(result.steps.max()))
         self.evaluations += len(genomes)
-        errors = np.full(len(genomes), np.inf)
-        ok = ~result.diverged
+        return self.score(result.top, result.converged, result.diverged)
+
+    def score(self, tops: np.ndarray, converged: np.ndarray, diverged: np.ndarray) -> Scores:
+        """Scores for settled tops (M, n, n), metres, simulated elsewhere (one batch for several targets)."""
+        errors = np.full(len(tops), np.inf)
+        ok = ~diverged
         if ok.any():
-            errors[ok] = simulation_error(result.top[ok], self.target, align=self.align)
-        return Scores(errors, result.top, result.converged, result.diverged)
+            errors[ok] = simulation_error(tops[ok], self.target, align=self.align)
+        return Scores(errors, tops, converged, diverged)

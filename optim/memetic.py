@@ -344,6 +344,7 @@ class MemeticState:
     history: list
     memo: list
     evaluations: int
+    pending: list | None = None  # a proposed generation's (kids, parents, moves) per trial, until absorbed
 
 
 class Memetic:
@@ -441,6 +442,10 @@ class Memetic:
         return np.stack(kids), parents, moves
 
     def start(self, evaluator: Evaluator) -> MemeticState:
+        return self.step(self.start_state(evaluator), evaluator)
+
+    def start_state(self, evaluator: Evaluator) -> MemeticState:
+        """The state before the first generation: empty pools, whose first proposal is all fresh designs."""
         c, n = self.config, evaluator.spec.diameter_voxels
         T, k, m = c.trials, c.fibers_per_face, len(MOVES)
         if self.initial is not None and np.any((self.initial < 0) | (self.initial >= n)):
@@ -450,12 +455,21 @@ class Memetic:
                              np.zeros((T, 2, k, 4), np.int64), np.full(T, np.inf), np.zeros((T, n, n)),
                              np.zeros((T, m)), np.zeros((T, m)), np.zeros(T, np.int64), trial_rngs(c.seed, T), [],
                              [{} for _ in range(T)], 0)
-        return self.step(state, evaluator)
+        return state
 
     def step(self, state: MemeticState, evaluator: Evaluator) -> MemeticState:
-        c, n = self.config, evaluator.spec.diameter_voxels
-        made = [self._children(t, state, evaluator) for t in range(c.trials)]
-        scores = evaluator(np.concatenate([kids for kids, _, _ in made]))
+        kids = self.propose(state, evaluator)
+        return self.absorb(state, evaluator(kids), evaluator.spec.diameter_voxels)
+
+    def propose(self, state: MemeticState, evaluator: Evaluator) -> np.ndarray:
+        """The next generation's designs, (trials * population, 2, k, 4); ``absorb`` takes their scores.
+        The split lets one simulator batch serve several searches (several targets, in a study)."""
+        state.pending = [self._children(t, state, evaluator) for t in range(self.config.trials)]
+        return np.concatenate([kids for kids, _, _ in state.pending])
+
+    def absorb(self, state: MemeticState, scores, n: int) -> MemeticState:
+        c = self.config
+        made, state.pending = state.pending, None
         state.successes *= DECAY
         state.uses *= DECAY
         for t, (kids, parents, moves) in enumerate(made):
