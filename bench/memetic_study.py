@@ -62,13 +62,18 @@ def main():
         top = load_target(name, spec, relax, args.device)
         targets += [(name, top, int(k), "literal", s) for s in range(args.named_seeds)]
     for vname, fields in variants.items():
+        fields = dict(fields)
+        only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only
         for label, target, k, align, seed in targets:
+            if not label.startswith(only):
+                continue
             config = MemeticConfig(fibers_per_face=k, trials=1, seed=seed, generations=10**6, **fields)
             evaluator = Evaluator(target, spec, relax, args.device, align=None if align else "plane")
             searches.append({"variant": vname, "target": label, "seed": seed, "method": Memetic(config),
                              "evaluator": evaluator, "state": None})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
     t0 = time.perf_counter()
+    timing = {"sim_s": 0.0}  # the simulator's share of the wall; the rest is the searches' own work
     generation = 0
     while True:
         live = [s for s in searches if s["state"] is None or
@@ -82,7 +87,9 @@ def main():
             batches.append(s["method"].propose(s["state"], s["evaluator"]))
         # Searches may differ in fibers per face, so the batch is built from patterns, not one genome array.
         patterns = [genome_to_pattern(g) for kids in batches for g in kids]
+        t1 = time.perf_counter()
         result = simulate(patterns, spec=spec, config=relax, device=args.device)
+        timing["sim_s"] += time.perf_counter() - t1
         at = 0
         for s, kids in zip(live, batches):
             part = slice(at, at + len(kids))
@@ -91,6 +98,22 @@ def main():
             s["method"].absorb(s["state"], scores, spec.diameter_voxels)
         generation += 1
         print(f"generation {generation}: {len(patterns)} sheets, {time.perf_counter() - t0:.0f} s", flush=True)
+        if generation % 10 == 0:  # a machine taken back mid-study still leaves the results so far
+            write(args, variants, searches, checkpoints, time.perf_counter() - t0, timing)
+    rows = write(args, variants, searches, checkpoints, time.perf_counter() - t0, timing)
+    wall = time.perf_counter() - t0
+    print(f"{'variant':<14} {'targets':<14} " + " ".join(f"{b:>8}" for b in checkpoints))
+    for vname in variants:
+        for group in ("reachable", *[t for t in dict.fromkeys(r["target"] for r in rows) if "reachable" not in t]):
+            sel = [r for r in rows if r["variant"] == vname and r["target"].startswith(group)]
+            if sel:
+                means = [np.mean([r["error_at"][str(b)] for r in sel]) for b in checkpoints]
+                print(f"{vname:<14} {group:<14} " + " ".join(f"{m:8.2%}" for m in means))
+    print(f"wall {wall:.0f} s (simulator {timing['sim_s']:.0f} s), {len(searches)} searches")
+
+
+def write(args, variants, searches, checkpoints, wall, timing) -> list[dict]:
+    """OUT/memetic_study.json with each search's best error at the checkpoints reached so far."""
     rows = []
     for s in searches:
         history = s["state"].history
@@ -98,18 +121,11 @@ def main():
               for b in checkpoints}
         rows.append({"variant": s["variant"], "target": s["target"], "seed": s["seed"], "error_at": at,
                      "best_error": float(s["state"].best_errors[0]), "evaluations": s["state"].evaluations})
-    wall = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "memetic_study.json").write_text(json.dumps(
         {"device": args.device, "budget": args.budget, "diameter": args.diameter, "variants": variants,
-         "reachable_seed": args.reachable_seed, "wall_s": wall, "rows": rows}, indent=1))
-    print(f"{'variant':<14} {'targets':<14} " + " ".join(f"{b:>8}" for b in checkpoints))
-    for vname in variants:
-        for group in ("reachable", *[t for t in dict.fromkeys(r["target"] for r in rows) if "reachable" not in t]):
-            sel = [r for r in rows if r["variant"] == vname and r["target"].startswith(group)]
-            means = [np.mean([r["error_at"][str(b)] for r in sel]) for b in checkpoints]
-            print(f"{vname:<14} {group:<14} " + " ".join(f"{m:8.2%}" for m in means))
-    print(f"wall {wall:.0f} s, {len(searches)} searches")
+         "reachable_seed": args.reachable_seed, "wall_s": wall, **timing, "rows": rows}, indent=1))
+    return rows
 
 
 if __name__ == "__main__":

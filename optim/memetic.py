@@ -31,9 +31,11 @@ from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from sim.fibers import fiber_mask
 from sim.grid import disc_mask
+from sim.metrics import simulation_error
 
 from .evaluate import Evaluator
 from .ga import SearchConfig, kept_best, record_history, trial_rngs
+from .surrogate import ShapeModel, bond_features, disc_heights, full_tops
 
 MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop", "face", "cross", "add", "add_axis",
          "remove")
@@ -42,19 +44,26 @@ GUIDED = ("add", "add_axis", "remove")
 # Recent successes fade by this factor a generation, so the move weights follow the search's stage.
 DECAY = 0.8
 FLOOR = 0.02  # no move's probability falls below this share
+# Screening: the surrogate learns from each trial's latest MEMORY sheets; EXPLORE of each generation is drawn
+# from the candidates it ranks low, so its blind spots still get simulated.
+MEMORY = 384
+EXPLORE = 0.25
 
 
 @dataclass(frozen=True, kw_only=True)
 class MemeticConfig(SearchConfig):
     """population: new sheets per generation per trial; generations: the initial one included; elites: the
     pool's size; patience: generations without a new best before the pool restarts; polish: the share of
-    each generation spent on the best design's untried one-voxel neighbours."""
+    each generation spent on the best design's untried one-voxel neighbours; screen: candidates drawn per
+    sheet simulated, of which a surrogate fitted to the trial's simulated sheets picks the ones to simulate
+    (1: none, every drawn child is simulated)."""
 
     population: int = 48
     generations: int = 50
     elites: int | None = None  # default: 6, or the population if it is smaller
     patience: int = 12
     polish: float = 0.5
+    screen: int = 1
 
     def __post_init__(self):
         super().__post_init__()
@@ -66,6 +75,8 @@ class MemeticConfig(SearchConfig):
             raise ValueError(f"patience must be a positive integer, got {self.patience!r}")
         if not 0 <= self.polish <= 1:
             raise ValueError(f"polish must be a fraction in [0, 1], got {self.polish!r}")
+        if not isinstance(self.screen, int) or self.screen < 1:
+            raise ValueError(f"screen must be a positive integer (1: no screening), got {self.screen!r}")
 
 
 def design_key(genome: np.ndarray, n: int) -> bytes:
@@ -344,7 +355,8 @@ class MemeticState:
     history: list
     memo: list
     evaluations: int
-    pending: list | None = None  # a proposed generation's (kids, parents, moves) per trial, until absorbed
+    pending: list | None = None  # a proposed generation's (kids, parents, moves, features) per trial
+    data: list | None = None  # per trial: the surrogate's (features float16 (m, p), disc heights float32 (m, q))
 
 
 class Memetic:
@@ -387,8 +399,8 @@ class Memetic:
             return rng.integers(0, n, size=(2, k, 4))
         return prior_design(rng, k, n) if u < 2 / 3 else guided_design(rng, flat, k, n)
 
-    def _children(self, t, state, evaluator):
-        """population new designs for trial t and, for each, its parent (-1: fresh) and the moves used."""
+    def _children(self, t, state, evaluator, count):
+        """count new designs for trial t and, for each, its parent (-1: fresh) and the moves used."""
         c, rng, memo = self.config, state.rngs[t], state.memo[t]
         n, voxel = evaluator.spec.diameter_voxels, evaluator.spec.voxel_size_m
         flat = curvature_need(evaluator.target, None, voxel)
@@ -417,10 +429,10 @@ class Memetic:
             best = int(order[0])
             near = neighbours(pool[best], n)
             for child in near[rng.permutation(len(near))]:
-                if len(kids) >= int(c.polish * c.population):
+                if len(kids) >= int(c.polish * count):
                     break
                 take(child, best, [])
-        while len(kids) < c.population:
+        while len(kids) < count:
             for _ in range(100):
                 if len(pool) == 0:
                     child, parent, used = self._fresh(rng, flat, n), -1, []
@@ -430,8 +442,8 @@ class Memetic:
                     if parent not in guides:
                         guides[parent] = curvature_need(evaluator.target, state.pool_tops[t][parent], voxel)
                     mate = pool[int(rng.integers(0, len(pool)))]
-                    count = 1 + int(rng.random() < 0.4) + int(rng.random() < 0.15)
-                    used = [int(i) for i in rng.choice(len(MOVES), size=count, p=weights)]
+                    chain = 1 + int(rng.random() < 0.4) + int(rng.random() < 0.15)
+                    used = [int(i) for i in rng.choice(len(MOVES), size=chain, p=weights)]
                     child = pool[parent]
                     for i in used:
                         child = apply_move(MOVES[i], rng, child, n, mate, guides[parent])
@@ -464,17 +476,56 @@ class Memetic:
     def propose(self, state: MemeticState, evaluator: Evaluator) -> np.ndarray:
         """The next generation's designs, (trials * population, 2, k, 4); ``absorb`` takes their scores.
         The split lets one simulator batch serve several searches (several targets, in a study)."""
-        state.pending = [self._children(t, state, evaluator) for t in range(self.config.trials)]
-        return np.concatenate([kids for kids, _, _ in state.pending])
+        c, n = self.config, evaluator.spec.diameter_voxels
+        if state.data is None:
+            state.data = [None] * c.trials
+        state.pending = []
+        for t in range(c.trials):
+            data = state.data[t]
+            screening = c.screen > 1 and len(state.pool[t]) and data is not None and len(data[0]) >= 2 * c.population
+            kids, parents, moves = self._children(t, state, evaluator, c.screen * c.population if screening
+                                                  else c.population)
+            features = bond_features(kids, n) if c.screen > 1 else None
+            if screening:
+                pick = self._screen(t, state, evaluator, kids, parents, features)
+                kids, features = kids[pick], features[pick]
+                parents, moves = [parents[i] for i in pick], [moves[i] for i in pick]
+            state.pending.append((kids, parents, moves, features))
+        return np.concatenate([kids for kids, *_ in state.pending])
+
+    def _screen(self, t, state, evaluator, kids, parents, features) -> np.ndarray:
+        """Indices of the population candidates to simulate: the surrogate's best, and EXPLORE of them
+        drawn from the rest."""
+        c, n = self.config, evaluator.spec.diameter_voxels
+        model = ShapeModel(*state.data[t])
+        heights = model.predict(features)
+        parents = np.array(parents)
+        have = parents >= 0
+        if have.any():
+            # A child is its parent's simulated shape plus the model's change between the two.
+            pool = state.pool[t]
+            offset = disc_heights(state.pool_tops[t]) - model.predict(bond_features(pool, n))
+            heights[have] += offset[parents[have]]
+        errors = simulation_error(full_tops(heights, n), evaluator.target, align=evaluator.align)
+        order = np.argsort(errors, kind="stable")
+        trusted = int(round((1 - EXPLORE) * c.population))
+        rest = state.rngs[t].choice(order[trusted:], size=c.population - trusted, replace=False)
+        return np.sort(np.concatenate([order[:trusted], rest]))
 
     def absorb(self, state: MemeticState, scores, n: int) -> MemeticState:
         c = self.config
         made, state.pending = state.pending, None
         state.successes *= DECAY
         state.uses *= DECAY
-        for t, (kids, parents, moves) in enumerate(made):
+        for t, (kids, parents, moves, features) in enumerate(made):
             part = slice(t * c.population, (t + 1) * c.population)
             errors, tops = scores.errors[part], scores.tops[part]
+            if c.screen > 1:
+                ok = np.isfinite(errors)
+                x, y = features[ok].astype(np.float16), disc_heights(tops[ok])
+                if state.data[t] is not None:
+                    x, y = np.concatenate([state.data[t][0], x]), np.concatenate([state.data[t][1], y])
+                state.data[t] = (x[-MEMORY:], y[-MEMORY:])
             for kid, err in zip(kids, errors):
                 state.memo[t][design_key(kid, n)] = float(err)
             for parent, used, err in zip(parents, moves, errors):

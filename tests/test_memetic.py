@@ -98,10 +98,11 @@ def test_the_guide_reads_face_and_direction_from_curvature():
     assert np.abs(curvature_need(shape, shape, spec.voxel_size_m).lam).max() == 0
 
 
-def test_same_seed_same_run_and_the_budget_is_exact(axis_target):
-    method, a, evaluator = run(axis_target, 48, seed=5, population=12)
-    _, b, _ = run(axis_target, 48, seed=5, population=12)
-    _, c, _ = run(axis_target, 48, seed=6, population=12)
+@pytest.mark.parametrize("screen", [1, 3])
+def test_same_seed_same_run_and_the_budget_is_exact(axis_target, screen):
+    method, a, evaluator = run(axis_target, 48, seed=5, population=12, screen=screen)
+    _, b, _ = run(axis_target, 48, seed=5, population=12, screen=screen)
+    _, c, _ = run(axis_target, 48, seed=6, population=12, screen=screen)
     assert a.history == b.history and np.array_equal(a.best_genomes, b.best_genomes)
     assert a.history != c.history
     # Every generation simulates exactly `population` new sheets, none twice.
@@ -144,6 +145,8 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(polish=1.5)
     with pytest.raises(ValueError, match="patience must be"):
         MemeticConfig(patience=0)
+    with pytest.raises(ValueError, match="screen must be"):
+        MemeticConfig(screen=0)
     assert MemeticConfig(population=4).elites == 4
 
 

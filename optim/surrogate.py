@@ -1,0 +1,84 @@
+"""A linear surrogate of the settled shape, fitted to the sheets a search has simulated, to screen its
+candidates before any is simulated.
+
+Only face-connected chains of fiber voxels carry tension, so the features of a design are the bonds its
+fibers stiffen: pairs of face-adjacent fiber voxels along x and along y, on each face. They are blurred by a
+voxel (a fiber moved by one voxel acts almost alike) and pooled to at most 25 x 25 cells. Kernel ridge
+regression maps them to the top's heights on the disc; the ridge is picked by leave-one-out error. A
+child's shape is predicted as its parent's simulated shape plus the model's difference between the two,
+so the model only has to be right about the change, where a linear model is at its best.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from sim.fibers import fiber_mask
+from sim.grid import disc_mask
+
+CELLS = 25  # pooled features per side, at most
+RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0)  # times the kernel's mean diagonal
+LOO_OUTPUTS = 256  # heights the leave-one-out choice of ridge looks at
+
+
+def bond_features(genomes: np.ndarray, n: int) -> np.ndarray:
+    """float32 (M, p): blurred, pooled bond maps (face, direction) of genomes (M, 2, k, 4)."""
+    genomes = np.asarray(genomes)
+    masks = np.zeros((len(genomes), 2, n, n), bool)
+    for i, genome in enumerate(genomes):
+        for face in range(2):
+            for fiber in genome[face]:
+                masks[i, face] |= fiber_mask(fiber, n)
+    bonds = np.zeros((len(genomes), 2, 2, n, n), np.float32)
+    bonds[:, :, 0, :-1, :] = masks[:, :, :-1, :] & masks[:, :, 1:, :]
+    bonds[:, :, 1, :, :-1] = masks[:, :, :, :-1] & masks[:, :, :, 1:]
+    bonds = gaussian_filter(bonds, sigma=(0, 0, 0, 1.0, 1.0), mode="constant")
+    f = -(-n // CELLS)
+    pad = (-n) % f
+    bonds = np.pad(bonds, [(0, 0)] * 3 + [(0, pad), (0, pad)])
+    m = (n + pad) // f
+    return bonds.reshape(len(genomes), 2, 2, m, f, m, f).mean(axis=(4, 6)).reshape(len(genomes), -1)
+
+
+class ShapeModel:
+    """Kernel ridge regression (a linear kernel) from features (m, p) to heights (m, q), metres."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray):
+        x = np.asarray(x, np.float64)
+        y = np.asarray(y, np.float64)
+        self.x_mean, self.y_mean = x.mean(axis=0), y.mean(axis=0)
+        self.xc = x - self.x_mean
+        yc = y - self.y_mean
+        k = self.xc @ self.xc.T
+        s, u = np.linalg.eigh(k)
+        s = np.clip(s, 0.0, None)
+        uty = u.T @ yc
+        scale = max(float(np.mean(np.diag(k))), 1e-12)
+        cols = np.linspace(0, y.shape[1] - 1, min(LOO_OUTPUTS, y.shape[1])).astype(int)
+        best = None
+        for r in RIDGES:
+            inv = 1.0 / (s + r * scale)
+            alpha = u @ (inv[:, None] * uty[:, cols])
+            diag = (u ** 2) @ inv
+            loo = float(np.mean((alpha / diag[:, None]) ** 2))  # e_i = alpha_i / G_ii
+            if best is None or loo < best[0]:
+                best = (loo, r)
+        self.ridge = best[1]
+        self.alpha = u @ ((1.0 / (s + self.ridge * scale))[:, None] * uty)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """Heights (M, q) for features (M, p)."""
+        return self.y_mean + ((np.asarray(x, np.float64) - self.x_mean) @ self.xc.T) @ self.alpha
+
+
+def disc_heights(tops: np.ndarray) -> np.ndarray:
+    """float32 (M, q): tops (M, n, n) at the disc's voxels, the surrogate's outputs."""
+    return np.asarray(tops)[:, disc_mask(tops.shape[-1])].astype(np.float32)
+
+
+def full_tops(heights: np.ndarray, n: int) -> np.ndarray:
+    """(M, n, n) from disc heights (M, q); zero off the disc, which no error reads."""
+    out = np.zeros((len(heights), n, n))
+    out[:, disc_mask(n)] = heights
+    return out

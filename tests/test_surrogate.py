@@ -1,0 +1,40 @@
+"""The surrogate that screens the memetic search's candidates: its features, its fit, and a screened run."""
+
+import numpy as np
+
+from optim.surrogate import ShapeModel, bond_features, disc_heights, full_tops
+
+
+def test_bond_features_see_connected_fiber_voxels_only():
+    n = 25
+    row = np.array([[[0, 12, 24, 12]], [[0, 0, 0, 0]]])  # a top row: bonds along one axis
+    column = np.array([[[12, 0, 12, 24]], [[0, 0, 0, 0]]])
+    diagonal = np.array([[[4, 4, 20, 20]], [[0, 0, 0, 0]]])  # voxels touch at corners only: no bond
+    bottom = row[::-1]
+    f = bond_features(np.stack([row, column, diagonal, bottom]), n).reshape(4, 2, 2, n, n)
+    assert f[0, 0, 0].sum() > 0 and f[0, 0, 1].sum() == 0 and f[0, 1].sum() == 0  # top face, one direction
+    assert f[1, 0, 1].sum() > 0 and f[1, 0, 0].sum() == 0  # the other direction
+    assert f[2].sum() == 0
+    np.testing.assert_allclose(f[3, 1], f[0, 0])  # the same fiber below
+    # Pooled to at most 25 cells a side on larger sheets.
+    assert bond_features(np.zeros((1, 2, 1, 4), int), 50).shape == (1, 2 * 2 * 25 * 25)
+
+
+def test_the_model_is_exact_on_a_linear_response_and_picks_its_ridge():
+    rng = np.random.default_rng(0)
+    x = rng.random((60, 20))
+    w = rng.normal(size=(20, 30))
+    y = x @ w + 0.5
+    model = ShapeModel(x, y)
+    test = rng.random((5, 20))
+    np.testing.assert_allclose(model.predict(test), test @ w + 0.5, rtol=0, atol=0.05)
+    assert model.ridge == min(model.ridge, 1e-3)
+    # With pure noise to fit, the leave-one-out choice shrinks hard.
+    assert ShapeModel(x, rng.normal(size=(60, 30))).ridge >= 1.0
+
+
+def test_disc_heights_round_trip():
+    tops = np.random.default_rng(1).random((3, 15, 15))
+    back = full_tops(disc_heights(tops), 15)
+    inside = back != 0
+    np.testing.assert_allclose(back[inside], tops[inside], rtol=1e-6)
