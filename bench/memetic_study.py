@@ -47,6 +47,8 @@ def main():
     ap.add_argument("--named-seeds", type=int, default=3)
     ap.add_argument("--reachable", type=int, default=10)
     ap.add_argument("--reachable-seed", type=int, default=90210)
+    ap.add_argument("--reachable-literal", action="store_true",
+                    help="score reachable targets by the literal Eq. 1 (as earlier studies did), not aligned")
     ap.add_argument("--diameter", type=int, default=50)
     ap.add_argument("--variants", default='{"default": {}}')
     ap.add_argument("--checkpoints", default="240,1200,2400")
@@ -55,7 +57,7 @@ def main():
     relax = RelaxConfig()
     variants = json.loads(args.variants)
     searches = []  # (variant, target label, seed, method, evaluator)
-    targets = [(f"reachable{i}", t, 5, None, 0) for i, t in
+    targets = [(f"reachable{i}", t, 5, "literal" if args.reachable_literal else None, 0) for i, t in
                enumerate(reachable(args.reachable, args.reachable_seed, 5, spec, args.device))]
     for item in filter(None, args.named.split(",")):
         name, k = item.split(":")
