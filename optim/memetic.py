@@ -63,7 +63,7 @@ class MemeticConfig(SearchConfig):
     elites: int | None = None  # default: 6, or the population if it is smaller
     patience: int = 12
     polish: float = 0.5
-    screen: int = 1
+    screen: int = 4
 
     def __post_init__(self):
         super().__post_init__()

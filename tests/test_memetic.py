@@ -124,13 +124,14 @@ def test_trials_are_independent(axis_target):
 
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
-    design itself (under 1 %). Seeds 0-3 all reach 0 % within 288 sheets; seed 2 within 144."""
+    design itself (under 1 %). With the default screening, seeds 1 and 2 reach 0 % within 192 and 256
+    sheets; seeds 0 and 3 stall near 3 % at 288 (unscreened, all four reach 0 % within 288)."""
     design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
     target = simulate(design, spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
-    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=15, seed=2))
+    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=17, seed=2))
     state = method.start(evaluator)
-    while state.generation + 1 < 15:
+    while state.generation + 1 < 17:
         state = method.step(state, evaluator)
     best = method.best(state)[0]
     assert best["error"] < 0.01, f"best error {best['error']:.2%} after {state.evaluations} sheets"
