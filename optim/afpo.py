@@ -106,7 +106,7 @@ class AFPO:
 
     def start(self, evaluator: Evaluator) -> AFPOState:
         c, n = self.config, evaluator.spec.diameter_voxels
-        rngs = trial_rngs(c.seed, c.trials)
+        rngs = trial_rngs(c.seed, c.trials, c.first_trial)
         pop = np.stack([random_genomes(r, c.population, c.fibers_per_face, n) for r in rngs])
         memo = [{} for _ in rngs]
         errors, tops, new = evaluate_new(memo, pop, evaluator, n, known=[{} for _ in rngs])

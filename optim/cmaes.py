@@ -63,7 +63,7 @@ class CMAES:
     def start(self, evaluator: Evaluator) -> CMAState:
         c, n = self.config, evaluator.spec.diameter_voxels
         strategies = []
-        for rng in trial_rngs(c.seed, c.trials):
+        for rng in trial_rngs(c.seed, c.trials, c.first_trial):
             x0 = rng.uniform(0, n - 1, size=8 * c.fibers_per_face)
             opts = {"bounds": [0, n - 1], "popsize": c.population, "seed": np.nan, "randn": GeneratorNormal(rng),
                     "verbose": -9, "verb_log": 0, "verb_disp": 0}

@@ -1,9 +1,11 @@
 """The paper's genetic algorithm (§II.D): elitism of one, two-way tournaments, one endpoint mutation.
 
 Trials run in lockstep so one simulator call holds every trial's new individuals, but each trial draws
-from its own seed stream (``SeedSequence(seed).spawn``), so a trial's result does not depend on how
-many trials run beside it. Fibers whose pixels all fall outside the disc stay in the genome as inert
-fibers (no voxel changes); mutation can later bring them back onto the sheet.
+from its own seed stream (trial t: ``SeedSequence(seed).spawn(...)[t]``), so a trial's result does not
+depend on how many trials run beside it; ``first_trial`` starts a run further along the same streams, so
+trial 1 alone equals trial 1 of a two-trial run (``compare --ray`` runs a seed per cell this way).
+Fibers whose pixels all fall outside the disc stay in the genome as inert fibers (no voxel changes);
+mutation can later bring them back onto the sheet.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ class SearchConfig:
     generations: int = 120
     trials: int = 1
     seed: int = 0
+    # This run's trials are trials first_trial .. first_trial + trials - 1 of the seed's streams.
+    first_trial: int = 0
 
     def __post_init__(self):
         for name in ("fibers_per_face", "population", "generations", "trials"):
@@ -34,6 +38,8 @@ class SearchConfig:
             raise ValueError(f"population must be at least 2 (one elite and one offspring), got {self.population}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not isinstance(self.first_trial, int) or isinstance(self.first_trial, bool) or self.first_trial < 0:
+            raise ValueError(f"first_trial must be a non-negative integer, got {self.first_trial!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -73,8 +79,13 @@ def kept_best(state) -> list[dict]:
             for t in range(len(state.best_errors))]
 
 
-def trial_rngs(seed: int, trials: int) -> list[np.random.Generator]:
-    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(trials)]
+def trial_seeds(seed: int, trials: int, first: int = 0) -> list[np.random.SeedSequence]:
+    """Trial first + t's seed: the child ``SeedSequence(seed).spawn(first + trials)[first + t]``, built directly."""
+    return [np.random.SeedSequence(seed, spawn_key=(first + t,)) for t in range(trials)]
+
+
+def trial_rngs(seed: int, trials: int, first: int = 0) -> list[np.random.Generator]:
+    return [np.random.default_rng(s) for s in trial_seeds(seed, trials, first)]
 
 
 def random_genomes(rng: np.random.Generator, count: int, k: int, n: int) -> np.ndarray:
@@ -162,7 +173,7 @@ def known_tops(population: np.ndarray, tops: np.ndarray) -> list[dict]:
 
 def start(config: GAConfig, evaluator: Evaluator) -> GAState:
     n = evaluator.spec.diameter_voxels
-    rngs = trial_rngs(config.seed, config.trials)
+    rngs = trial_rngs(config.seed, config.trials, config.first_trial)
     population = np.stack([random_genomes(r, config.population, config.fibers_per_face, n) for r in rngs])
     memo = [{} for _ in rngs]
     errors, tops, new = evaluate_new(memo, population, evaluator, n, known=[{} for _ in rngs])

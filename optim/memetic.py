@@ -465,7 +465,8 @@ class Memetic:
         empty = [np.zeros((0, 2, k, 4), np.int64) for _ in range(T)]
         state = MemeticState(-1, empty, [np.zeros(0) for _ in range(T)], [np.zeros((0, n, n)) for _ in range(T)],
                              np.zeros((T, 2, k, 4), np.int64), np.full(T, np.inf), np.zeros((T, n, n)),
-                             np.zeros((T, m)), np.zeros((T, m)), np.zeros(T, np.int64), trial_rngs(c.seed, T), [],
+                             np.zeros((T, m)), np.zeros((T, m)), np.zeros(T, np.int64),
+                             trial_rngs(c.seed, T, c.first_trial), [],
                              [{} for _ in range(T)], 0)
         return state
 

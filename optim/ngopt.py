@@ -15,7 +15,7 @@ import numpy as np
 
 from .cmaes import to_genomes
 from .evaluate import Evaluator
-from .ga import SearchConfig, evaluate_new, finish_generation, kept_best
+from .ga import SearchConfig, evaluate_new, finish_generation, kept_best, trial_seeds
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,7 +59,7 @@ class NGOpt:
         ng = _nevergrad()
         c, n = self.config, evaluator.spec.diameter_voxels
         optimizers = []
-        for seq in np.random.SeedSequence(c.seed).spawn(c.trials):
+        for seq in trial_seeds(c.seed, c.trials, c.first_trial):
             param = ng.p.Array(shape=(8 * c.fibers_per_face,), lower=0, upper=n - 1).set_integer_casting()
             param.random_state = np.random.RandomState(seq.generate_state(1)[0])
             optimizers.append(ng.optimizers.NGOpt(parametrization=param, budget=c.population * c.generations,

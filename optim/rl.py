@@ -81,8 +81,9 @@ def save(model, state, out: Path, model_path: Path):
 def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face: int = 5, algo: str = "ppo",
           spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(), device: str = "cpu",
           num_envs: int = 8, resume: bool = False, checkpoint_every: int = 64, progress: bool = True,
-          label: str | None = None) -> dict:
-    """Train ``seeds`` policies (seed 0..seeds-1), each on ``budget`` simulated sheets; returns a best.json summary.
+          label: str | None = None, first_seed: int = 0) -> dict:
+    """Train ``seeds`` policies (seeds first_seed .. first_seed + seeds - 1), each on ``budget`` simulated sheets;
+    returns a best.json summary. A policy depends on its seed alone, not on the seeds trained before it.
 
     label: what the progress bars say is running, before the seed (default: the algorithm's name)."""
     from envs.sb3 import SB3VecEnv
@@ -100,11 +101,11 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
     align = None if drawn else alignment_for(target)
     meta = {"algo": algo, "target": str(target), "fibers_per_face": fibers_per_face,
             "diameter_voxels": spec.diameter_voxels, "sheet": spec.to_dict(), "budget": budget, "seeds": seeds,
-            "scoring": scoring(align)}
+            "first_seed": first_seed, "scoring": scoring(align)}
     (out / "config.json").write_text(json.dumps(meta, indent=1))
     designs, history = [], []
     steps_per_episode = 2 * fibers_per_face
-    for seed in range(seeds):
+    for seed in range(first_seed, first_seed + seeds):
         model_path = out / f"model_seed{seed}.zip"
         state_path = out / "rl_state.json"
         state = {"trial": seed, "sheets": 0, "best_error": float("inf"), "best_design": None, "history": []}

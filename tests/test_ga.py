@@ -98,8 +98,8 @@ def test_fibers_off_the_disc_are_inert(evaluator):
 def test_same_seed_same_history_and_trials_are_independent(evaluator):
     cfg = dict(fibers_per_face=2, population=4, generations=3, seed=11)
 
-    def run(trials):
-        state = start(GAConfig(trials=trials, **cfg), evaluator)
+    def run(trials, first_trial=0):
+        state = start(GAConfig(trials=trials, first_trial=first_trial, **cfg), evaluator)
         while state.generation + 1 < 3:
             state = step(state, evaluator)
         return state
@@ -109,6 +109,10 @@ def test_same_seed_same_history_and_trials_are_independent(evaluator):
     np.testing.assert_array_equal(one.population[0], three.population[0])
     np.testing.assert_array_equal(one.errors[0], three.errors[0])
     assert not (three.population[1] == three.population[0]).all()
+    # Trial 2 alone (as compare --ray runs a seed) is trial 2 of the three.
+    last = run(1, first_trial=2)
+    np.testing.assert_array_equal(last.population[0], three.population[2])
+    np.testing.assert_array_equal(last.errors[0], three.errors[2])
 
 
 def test_bad_settings_are_clear_errors():
@@ -255,7 +259,8 @@ def test_a_run_folder_of_before_the_search_key_still_resumes(tmp_path):
     settings = dict(fibers_per_face=1, population=2, generations=2, seed=5)
     first = evolve(out, "saddle", GA(GAConfig(**settings)), TINY, progress=False)
     config = json.loads((out / "config.json").read_text())
-    config["ga"] = config.pop("search")  # as 0.1 wrote it
+    config["ga"] = config.pop("search")  # as 0.1 wrote it, without first_trial
+    del config["ga"]["first_trial"]
     (out / "config.json").write_text(json.dumps(config))
     again = evolve(out, "saddle", GA(GAConfig(**settings)), TINY, resume=True, progress=False)
     assert again["designs"] == first["designs"]
