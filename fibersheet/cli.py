@@ -254,13 +254,38 @@ def cmd_compare(args) -> int:
     budget = args.budget if args.budget is not None else (40 if args.quick else 2400)
     seeds = args.seeds if args.seeds is not None else (2 if args.quick else 3)
     population = 10 if args.quick else None
-    rows = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
-                   sheet_spec(args, 15 if args.quick else 50), RelaxConfig(), _device(args.device))
+    ray_only = {"--cpus-per-cell": args.cpus_per_cell, "--gpus-per-cell": args.gpus_per_cell, "--retries": args.retries}
+    if args.ray is None:
+        given = [name for name, value in ray_only.items() if value is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)} apply to --ray only")
+        ray, device = None, _device(args.device)
+    else:
+        from optim.cluster import RayOptions
+
+        # The cells' GPUs are the cluster's, which this machine may not have: Ray checks them, not _device.
+        ray = RayOptions(address=args.ray or None, cpus_per_cell=args.cpus_per_cell or 1,
+                         gpus_per_cell=args.gpus_per_cell or 1, retries=2 if args.retries is None else args.retries)
+        device = args.device
+    try:
+        result = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
+                         sheet_spec(args, 15 if args.quick else 50), RelaxConfig(), device, ray=ray)
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished cells and the others' checkpoints are kept in {args.out}/; rerun the "
+              "same command to continue", file=sys.stderr)
+        return 130
     print((args.out / "compare.md").read_text())
-    targets = sorted({Path(r["folder"]).parent.name for r in rows})
+    targets = sorted({r["target"] for r in result.rows})
+    cells = f"{args.out}/TARGET/METHOD/seedS/" if result.per_seed else f"{args.out}/TARGET/METHOD/"
     print(f"results in {args.out}/: compare.md, compare.json, {', '.join(t + '.png' for t in targets)} (best error "
-          f"against simulated sheets), and a run folder per target and method ({args.out}/TARGET/METHOD/)")
-    return 0 if rows else 1
+          f"against simulated sheets), and a run folder per cell ({cells})")
+    if result.failures:
+        print(f"error: {len(result.failures)} cell(s) failed; the others finished. Rerun the same command to "
+              "resume the failed ones:", file=sys.stderr)
+        for f in result.failures:
+            print(f"error:   {f['cell']}: {f['error']}", file=sys.stderr)
+        return 1
+    return 0 if result.rows else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -363,8 +388,20 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--device", default="cpu", help=DEVICE_HELP)
     cp.add_argument("--quick", action="store_true", help="a few minutes on a CPU: 15-voxel sheet, budget 40")
     cp.add_argument("--out", type=Path, required=True,
-                    help="a new folder for compare.md/.json, a plot per target and a run folder per target and "
-                         "method")
+                    help="a folder for compare.md/.json, a plot per target and a run folder per cell; rerunning "
+                         "the same command skips the cells that finished and resumes the others")
+    cp.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                    help="run each (target, method, seed) as a Ray task: on a Ray of this machine's cores and "
+                         "GPUs, or on the cluster at ADDRESS (auto, HOST:6379, ray://HOST:10001), where --out "
+                         'must be storage every node shares. Needs pip install -e ".[cluster]"')
+    cp.add_argument("--cpus-per-cell", type=float,
+                    help="with --ray: CPU cores each cell asks for, and its simulator's threads (default 1)")
+    cp.add_argument("--gpus-per-cell", type=float,
+                    help="with --ray and --device cuda: GPUs each cell asks for; 0.5 runs two cells on a GPU "
+                         "(default 1)")
+    cp.add_argument("--retries", type=int,
+                    help="with --ray: how often a cell whose worker or node died runs again, resuming from its "
+                         "checkpoint (default 2)")
     cp.set_defaults(func=cmd_compare)
     return parser
 

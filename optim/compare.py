@@ -1,14 +1,19 @@
 """``fibersheet compare``: every method on every target with the same budget of simulated sheets.
 
-Each method runs once per target with ``seeds`` independent trials side by side (trial t has its own
-seed stream, so this equals ``seeds`` separate runs); the budget holds per trial. RL counts every sheet
-it simulates, training included.
+The comparison is a grid of cells (``optim.grid``), each a run folder of its own: one per target and
+method with the seeds as trials side by side (one simulator batch holds every seed's sheets), or with
+``ray``, one per target, method and seed, each a Ray task (``optim.cluster``). The budget holds per seed;
+RL counts every sheet it simulates, training included. A rerun skips the cells that finished and resumes
+the others from their checkpoints; a cell that fails does not stop the others. The table and the plots
+are built from the cell folders, so they are the same whichever way the cells ran.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -19,81 +24,125 @@ import numpy as np  # noqa: E402
 
 from sim import RelaxConfig, SheetSpec  # noqa: E402
 
-from .methods import make_method  # noqa: E402
-
-METHODS = ("memetic", "ga", "cmaes", "afpo", "ppo", "ngopt")
-# Sheets per generation: the paper's 20 for its GA and the methods compared with it; the batched methods
-# take larger generations, which cost a GPU about as much time as one sheet.
-POPULATION = {"ga": 20, "cmaes": 20, "afpo": 20, "memetic": 48, "ngopt": 48}
+from .grid import collect, is_complete, make_settings, open_grid, plan, run_cell  # noqa: E402
 
 
-def check_methods(methods) -> list[str]:
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown or not methods:
-        raise ValueError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
-    return list(methods)
+@dataclass
+class Comparison:
+    """What a comparison ended with: the table's rows (compare.json), the cells that failed ({"cell",
+    "folder", "error"}), how many cells ran now and how many were complete before, the wall time, and
+    whether a cell holds one seed (TARGET/METHOD/seedS/) or all of them (TARGET/METHOD/)."""
+
+    rows: list
+    failures: list
+    ran: int
+    skipped: int
+    wall_s: float
+    per_seed: bool
 
 
-def curves(history, trials):
-    """Per trial: (evaluations, best error so far) arrays."""
-    out = []
-    for t in range(trials):
-        rows = [r for r in history if r["trial"] == t]
-        per_trial = [r.get("trial_evaluations", r["evaluations"] / trials) for r in rows]
-        out.append((np.array(per_trial, float),
-                    np.minimum.accumulate([r["best_error"] for r in rows])))
-    return out
+class Reporter:
+    """Lines on stderr as cells start, finish and fail, and the grid's tally; a bar over the cells with Ray."""
 
+    def __init__(self, total: int, enabled: bool, bar: bool):
+        from tqdm import tqdm
 
-def run_one(method_name, target, folder, budget, seeds, population, k, spec, relax, device, progress):
-    from .run import evolve
+        self.total, self.enabled = total, enabled
+        self.done = self.failed = 0
+        self.running: set[str] = set()
+        self.bar = tqdm(total=total, desc="grid", unit="cell", disable=not (enabled and bar), file=sys.stderr)
 
-    t0 = time.perf_counter()
-    if method_name == "ppo":
-        from .rl import train
+    def write(self, line: str):
+        if self.enabled:
+            self.bar.write(line, file=sys.stderr)  # above the bar, which stays at the bottom
 
-        summary = train(folder, target, budget=budget, seeds=seeds, fibers_per_face=k, spec=spec, relax=relax,
-                        device=device, progress=progress, label=f"{folder.parent.name} ppo")
-        history = json.loads((folder / "history.json").read_text())
-    else:
-        population = POPULATION[method_name] if population is None else population * POPULATION[method_name] // 20
-        per_generation = population - 1 if method_name == "ga" else population
-        generations = 1 + max(0, (budget - population) // per_generation)
-        if budget < population:
-            raise ValueError(f"budget {budget} is below one generation ({population} sheets) for {method_name}")
-        method = make_method(method_name, fibers_per_face=k, population=population, generations=generations,
-                             trials=seeds, seed=0)
-        summary = evolve(folder, target, method, spec, relax, device, budget=budget * seeds, progress=progress,
-                         label=f"{folder.parent.name} {method_name} ({seeds} seeds)")
-        history = json.loads((folder / "history.json").read_text())
-    wall = time.perf_counter() - t0
-    errors = np.array([d["error"] for d in summary["designs"]])
-    # A seed whose sheets all diverged has an infinite error: the mean says so, and the spread is undefined.
-    std = float(errors.std()) if np.isfinite(errors).all() else float("nan")
-    return {"method": method_name, "target": target, "seeds": seeds, "budget_per_seed": budget,
-            "evaluations": int(summary["evaluations"]), "mean_error": float(errors.mean()),
-            "best_error": float(errors.min()), "std_error": std, "errors": errors.tolist(),
-            "wall_s": wall, "folder": str(folder)}, curves(history, seeds)
+    def __call__(self, event: dict):
+        kind, cell = event["event"], event["cell"]
+        if kind == "started":
+            self.running.add(cell)
+            how = f", resuming {event['resumed']}" if event.get("resumed") else ""
+            self.write(f"{cell}: started on {event['host']} (pid {event['pid']}, {event['device']}){how}")
+        elif kind == "skipped":
+            self.done += 1
+            self.write(f"{cell}: finished before, skipped")
+        elif kind == "done":
+            self.done += 1
+            self.write(f"{cell}: done ({event['wall_s']:.1f} s)")
+        elif kind == "failed":
+            self.failed += 1
+            self.write(f"{cell}: FAILED: {event['error']}")
+        if kind != "started":
+            self.running.discard(cell)
+            self.bar.update(1)
+            if self.bar.disable:  # without the bar, a line says how far the grid has come
+                self.write(f"grid: {self.done}/{self.total} cells done, {self.failed} failed")
+        self.bar.set_postfix(running=len(self.running), failed=self.failed)
+
+    def close(self):
+        self.bar.close()
 
 
 def compare(out: Path, targets, methods, budget: int, seeds: int, population: int | None = None, spec=SheetSpec(),
-            relax=RelaxConfig(), device="cpu", progress=True) -> list[dict]:
-    methods = check_methods(methods)
-    out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out} is not empty; choose another --out")
-    rows, all_curves = [], {}
-    for target in targets:
-        name = Path(target).stem if str(target).endswith(".npy") else target
-        k = 7 if target == "monkey_saddle" else 5
-        for m in methods:
-            row, cur = run_one(m, target, out / name / m, budget, seeds, population, k, spec, relax, device, progress)
-            rows.append(row)
-            all_curves[(name, m)] = cur
-        plot_target(out / f"{name}.png", name, {m: all_curves[(name, m)] for m in methods}, budget)
+            relax=RelaxConfig(), device="cpu", progress=True, ray=None) -> Comparison:
+    """Run (or continue) the comparison in ``out``; ``ray``: None to run the cells here one after another,
+    or an ``optim.cluster.RayOptions`` to run a cell per seed as Ray tasks (on a rerun, the cells are
+    those the folder was started with)."""
+    started = time.perf_counter()
+    out = Path(out).resolve()
+    asked = make_settings(targets, methods, budget, seeds, population, spec, relax, per_seed=ray is not None)
+    if ray is not None:
+        from .cluster import cell_device, ray_module
+
+        ray_module()  # how to install Ray, before any folder is made
+        cell_device(device, ray)
+    settings = open_grid(out, asked)
+    cells = plan(out, settings)
+    todo = [c for c in cells if not is_complete(c)]
+    say = Reporter(len(cells), progress, bar=ray is not None)
+    for cell in cells:
+        if cell not in todo:
+            say({"event": "skipped", "cell": cell.label})
+    failures = []
+    try:
+        if ray is not None:
+            from .cluster import run_on_ray
+
+            failures = run_on_ray(todo, settings, device, out, ray, say)
+        else:
+            for cell in todo:
+                try:
+                    result = run_cell(cell, settings, device, progress, report=say)
+                except Exception as exc:  # recorded in its cell.json with the traceback; the others go on
+                    error = f"{type(exc).__name__}: {exc}"
+                    failures.append({"cell": cell.label, "folder": str(cell.folder), "error": error})
+                    say({"event": "failed", "cell": cell.label, "error": error})
+                else:
+                    say({"event": result["state"], "cell": cell.label, "wall_s": result["wall_s"]})
+    finally:
+        say.close()
+    rows, all_curves = collect(cells, settings)
+    for target in dict.fromkeys(c.name for c in cells):
+        shown = {m: all_curves[(target, m)] for m in settings.methods if (target, m) in all_curves}
+        if shown:
+            plot_target(out / f"{target}.png", target, shown, settings.budget)
     (out / "compare.json").write_text(json.dumps(rows, indent=1))
-    (out / "compare.md").write_text(markdown(rows, budget, seeds, spec))
-    return rows
+    (out / "compare.md").write_text(markdown(rows, settings.budget, settings.seeds, settings.spec, failures,
+                                             missing(cells, rows, failures)))
+    failed_path = out / "failed.json"
+    if failures:
+        failed_path.write_text(json.dumps(failures, indent=1))
+    elif failed_path.exists():
+        failed_path.unlink()
+    return Comparison(rows=rows, failures=failures, ran=len(todo), skipped=len(cells) - len(todo),
+                      wall_s=time.perf_counter() - started, per_seed=settings.per_seed)
+
+
+def missing(cells, rows, failures) -> list[str]:
+    """The (target, method) pairs without a row, though none of their cells failed now (an interrupted run)."""
+    have = {(r["target"], r["method"]) for r in rows}
+    failed = {f["cell"] for f in failures}
+    return sorted({f"{c.name} {c.method}" for c in cells
+                   if (c.name, c.method) not in have and c.label not in failed})
 
 
 def plot_target(path, name, method_curves, budget):
@@ -121,12 +170,20 @@ def plot_target(path, name, method_curves, budget):
     plt.close(fig)
 
 
-def markdown(rows, budget, seeds, spec) -> str:
+def markdown(rows, budget, seeds, spec, failures=(), incomplete=()) -> str:
     lines = ["# Optimizer comparison", "",
-             f"Budget {budget} simulated sheets per seed, {seeds} seed(s), {spec.diameter_voxels}-voxel sheet.", "",
+             f"Budget {budget} simulated sheets per seed, {seeds} seed(s), {spec.diameter_voxels}-voxel sheet. "
+             "wall s: the time its runs spent searching, added up over its run folders.", "",
              "| target | method | mean error | best | std | sheets (all seeds) | wall s |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['target']} | {r['method']} | {r['mean_error']:.2%} | {r['best_error']:.2%} | "
                      f"{r['std_error']:.2%} | {r['evaluations']} | {r['wall_s']:.1f} |")
+    if failures:
+        lines += ["", "## Failed cells", "",
+                  "Their target and method have no row. The traceback is in each cell's cell.json, where Ray "
+                  "did not lose the worker; rerun the same command to resume them from their checkpoints.", ""]
+        lines += [f"- {f['cell']} ({f['folder']}): {f['error']}" for f in failures]
+    if incomplete:
+        lines += ["", "## Not finished", "", "Rerun the same command to finish: " + ", ".join(incomplete) + "."]
     return "\n".join(lines) + "\n"

@@ -78,6 +78,8 @@ def read_run(run: Path) -> dict:
 
     if not run.is_dir():
         raise ReportError(f"{run}: not a finished run folder (no such folder)")
+    if not (run / "best.json").is_file() and seed_runs(run):
+        return read_seeds(run, seed_runs(run))
     missing = [name for name in ("config.json", "best.json") if not (run / name).is_file()]
     if missing:
         raise ReportError(f"{run}: not a finished run folder (no {' or '.join(missing)})")
@@ -102,15 +104,35 @@ def read_run(run: Path) -> dict:
             "align": config["scoring"].get("align")}
 
 
+def seed_runs(run: Path) -> list[Path]:
+    """The seed folders (seed0, seed1, ...) of a method folder of ``compare --ray``, in seed order."""
+    found = [p for p in run.glob("seed*") if p.name[4:].isdigit() and (p / "best.json").is_file()]
+    return sorted(found, key=lambda p: int(p.name[4:]))
+
+
 def expand(run_dirs) -> list[Path]:
-    """The run folders to report: a compare folder (compare.json) stands for each of its method folders."""
+    """The run folders to report: a compare folder (compare.json) stands for each of its method folders;
+    a method folder of ``compare --ray`` holds a folder per seed, reported together as one run."""
     out = []
     for run in map(Path, run_dirs):
         if (run / "compare.json").is_file():
-            out += sorted(p.parent for p in run.glob("*/*/best.json"))
+            out += sorted({p.parent for p in run.glob("*/*/best.json")}
+                          | {p.parent.parent for p in run.glob("*/*/seed*/best.json")})
         else:
             out.append(run)
     return out
+
+
+def read_seeds(run: Path, seeds: list[Path]) -> dict:
+    """A method folder of ``compare --ray``: its seed folders' runs as one, their designs in seed order."""
+    parts = [read_run(p) for p in seeds]
+    info = dict(parts[0], run=run)
+    info["search"] = {**parts[0]["search"], "trials": len(parts)}
+    info["search"].pop("first_trial", None)
+    for key in ("patterns", "errors", "errors_eq1"):
+        info[key] = [x for part in parts for x in part[key]]
+    info["evaluations"] = sum(part["evaluations"] for part in parts)
+    return info
 
 
 def protocol_gaps(info: dict) -> list[str]:

@@ -31,6 +31,9 @@ from . import plots
 from .evaluate import Evaluator, genome_to_pattern
 from .tb import ScalarWriter
 
+# A comparison's note in a run folder of where its cell runs (optim.grid); it is not part of the run.
+CELL_FILE = "cell.json"
+
 
 class RunError(ValueError):
     """A run folder or setting that cannot be used; the message says why and what to do."""
@@ -121,8 +124,11 @@ def read_config(run: Path) -> dict:
     config = json.loads((Path(run) / "config.json").read_text())
     if "search" not in config and "ga" in config:
         config["search"] = config.pop("ga")
-    # Before "scoring" was written, every target was scored by the literal Eq. 1.
+    # Before "scoring" was written, every target was scored by the literal Eq. 1; before "first_trial", every
+    # run began with trial 0.
     config.setdefault("scoring", scoring(None))
+    if isinstance(config.get("search"), dict):
+        config["search"].setdefault("first_trial", 0)
     return config
 
 
@@ -161,7 +167,7 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
                     "removed, so a run begun before it cannot go on: start a new one") if "scoring" in diff else ""
             raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started "
                            f"with{hint}")
-    elif out.exists() and any(out.iterdir()):
+    elif out.exists() and any(p.name != CELL_FILE for p in out.iterdir()):
         raise RunError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
 
     target_map = load_target(target, spec, relax, device)  # validated before anything is written

@@ -80,10 +80,14 @@ def resolve_devices(device) -> list[str]:
 
 
 def usable_cores() -> int:
+    """The cores this process may use: its CPU affinity, capped by OMP_NUM_THREADS where that is set (as Ray
+    sets it to a task's share of cores, and as a user sets it to leave cores to others)."""
     try:
-        return len(os.sched_getaffinity(0))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    first = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    return max(1, min(cores, int(first))) if first.isdigit() and int(first) > 0 else cores
 
 
 def plan_shards(batch: int, devices: list[str], shards: int | None = None) -> list[tuple[str, np.ndarray]]:

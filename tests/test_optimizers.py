@@ -154,6 +154,11 @@ def test_compare_runs_the_batched_methods_on_their_budget(tmp_path):
     for r in rows.values():
         assert len(r["errors"]) == 2 and 0 < r["best_error"] <= r["mean_error"] < 2
     assert "Warning" not in proc.stderr and "Traceback" not in proc.stderr
+    # The same command again finds every cell finished: it simulates nothing and prints the same table.
+    again = cli("compare", "--quick", "--targets", "saddle", "--methods", "memetic,ngopt", "--budget", "48",
+                "--seeds", "2", "--out", str(out))
+    assert again.returncode == 0 and again.stdout == proc.stdout, again.stderr
+    assert again.stderr.count("finished before, skipped") == 2 and "generations" not in again.stderr
 
 
 def test_compare_quick_writes_every_output(tmp_path):
@@ -188,10 +193,36 @@ def test_compare_quick_writes_every_output(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--methods", "ga,annealing"], "unknown method"),
     (["--methods", "ga", "--budget", "3"], "below one generation"),
+    (["--methods", "ga", "--cpus-per-cell", "2"], "--cpus-per-cell apply to --ray only"),
 ])
 def test_compare_bad_input(tmp_path, args, message):
     proc = cli("compare", "--quick", "--targets", "saddle", "--out", str(tmp_path / "c"), *args)
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_compare_without_ray_says_how_to_install_it(tmp_path):
+    code = ("import sys; sys.modules['ray'] = None; from fibersheet.cli import main; sys.exit(main(['compare', "
+            f"'--quick', '--targets', 'saddle', '--methods', 'ga', '--ray', '--out', r'{tmp_path / 'c'}']))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 2 and 'pip install -e ".[cluster]"' in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "c").exists()
+
+
+def test_a_comparison_goes_on_only_with_its_own_settings(tmp_path):
+    from optim.grid import GridError, make_settings, open_grid
+
+    out = tmp_path / "c"
+    first = open_grid(out, make_settings(["saddle"], ["ga"], 40, 2, per_seed=True))
+    # The same settings go on, in the layout the folder began with (a cell per seed), with or without Ray.
+    assert open_grid(out, make_settings(["saddle"], ["ga"], 40, 2)) == first
+    with pytest.raises(GridError, match="other settings \\(budget: 40 there, 20 asked\\)"):
+        open_grid(out, make_settings(["saddle"], ["ga"], 20, 2))
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(GridError, match="holds no comparison"):
+        open_grid(tmp_path / "other", first)
+    with pytest.raises(ValueError, match="unknown target 'sadle'"):
+        make_settings(["sadle"], ["ga"], 40, 2)
 
 
 def test_evolve_unknown_method_is_a_clear_error(tmp_path):
