@@ -48,6 +48,19 @@ def device_name(device: str) -> str:
     return d.name if d.is_cuda else f"cpu ({platform.processor() or platform.machine()})"
 
 
+def time_batch(designs, spec, config, device, repeats: int, **kwargs):
+    """(median wall s, every timed wall s, the last result): one untimed run to compile and capture, then
+    ``repeats`` timed ones."""
+    simulate(designs, spec=spec, config=config, device=device, **kwargs)  # warm-up: compile, capture
+    times, result = [], None
+    for _ in range(repeats):
+        wp.synchronize()  # every device, so a list or cuda:all starts from idle too
+        t0 = time.perf_counter()
+        result = simulate(designs, spec=spec, config=config, device=device, **kwargs)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times, result
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cpu")
@@ -67,14 +80,7 @@ def main():
     for batch in [int(b) for b in args.batches.split(",")]:
         designs = random_designs(batch, args.diameter, args.seed)
         kwargs = {} if args.shards is None else {"shards": args.shards}
-        simulate(designs, spec=spec, config=config, device=args.device, **kwargs)  # warm-up: compile, capture
-        times, result = [], None
-        for _ in range(args.repeats):
-            wp.synchronize_device(args.device)
-            t0 = time.perf_counter()
-            result = simulate(designs, spec=spec, config=config, device=args.device, **kwargs)
-            times.append(time.perf_counter() - t0)
-        wall = statistics.median(times)
+        wall, times, result = time_batch(designs, spec, config, args.device, args.repeats, **kwargs)
         row = {
             "device": device_name(args.device), "batch": batch, "shards": args.shards, "diameter_voxels": args.diameter,
             "method": args.method, "wall_s_median": wall, "wall_s_all": times,

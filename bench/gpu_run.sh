@@ -23,10 +23,12 @@ case $stage in
            --repeats "${REPEATS:-3}" --out "$out/bench.json" ;;
   shards) python3 bench/check_shards.py --device cuda --batch "${BATCH:-64}" --shards 1,2,4 --out "$out/shards.json" ;;
   sweep) python3 bench/sweep_relax.py --device cuda --batch "${BATCH:-512}" --out "$out/sweep.json" ;;
+  multigpu) python3 bench/multi_gpu.py --out "$out" | tee "$out/multi_gpu.txt" ;;
+  raygrid) python3 bench/ray_grid.py --device cuda --out "$out" | tee "$out/ray_grid.txt" ;;
   ga) t0=$EPOCHREALTIME
       python3 -m fibersheet evolve --device cuda --target "${TARGET:-saddle}" --trials 3 --out "$out/run" \
         > "$out/ga.log" 2> "$out/ga.err"
       python3 -c "print('wall_s', $EPOCHREALTIME - $t0)" | tee "$out/wall.txt"; tail -3 "$out/ga.log" ;;
 esac
-rm -f "$out/run/checkpoint.pkl"  # the run's state, not a result
+find "$out" -name checkpoint.pkl -delete  # the runs' state, not results
 tar -C "${OUT:-/tmp/out}" -czf "${OUT:-/tmp/out}/$stage-$name.tgz" "$stage-$name" && rm -rf "$out"

@@ -75,7 +75,7 @@ def main():
         targets += reachable_targets(args.out / "targets", args.reachable, args.reachable_seed, 5, spec, args.device)
     t0 = time.perf_counter()
     rows = compare(args.out / "compare", targets, args.methods.split(","), args.budget, args.seeds, None, spec,
-                   RelaxConfig(), args.device, progress=False)
+                   RelaxConfig(), args.device, progress=False).rows
     budgets = [int(b) for b in args.checkpoints.split(",")]
     for row in rows:
         history = json.loads((Path(row["folder"]) / "history.json").read_text())

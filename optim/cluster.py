@@ -11,6 +11,8 @@ machine's own disk for a local Ray, shared storage on a cluster). Needs the opti
 
 from __future__ import annotations
 
+import os
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,8 +60,25 @@ def cell_device(device: str, options: RayOptions) -> str:
                     "--gpus-per-cell) or --device cpu")
 
 
-def _cell_task(cell: Cell, settings: GridSettings, device: str, grid: str, queue) -> dict:
-    return run_cell(cell, settings, device, progress=False, grid=Path(grid), report=queue.put)
+class Events:
+    """A Ray actor that holds what the tasks report until the driver takes it."""
+
+    def __init__(self):
+        self.events = []
+
+    def put(self, event: dict):
+        self.events.append(event)
+
+    def take(self) -> list[dict]:
+        taken, self.events = self.events, []
+        return taken
+
+
+def _cell_task(cell: Cell, settings: GridSettings, device: str, grid: str, events) -> dict:
+    # Reported without waiting for the actor: a task blocked in ray.get lends its cores to another task,
+    # which would then run beside it on cores it does not have.
+    return run_cell(cell, settings, device, progress=False, grid=Path(grid),
+                    report=lambda event: events.put.remote(event))
 
 
 def _check_resources(ray, device: str, options: RayOptions):
@@ -74,43 +93,50 @@ def _check_resources(ray, device: str, options: RayOptions):
                         f"largest has {have['CPU']:g}")
 
 
-def run_on_ray(cells: list[Cell], settings: GridSettings, device: str, grid: Path, options: RayOptions,
-               say=None) -> list[dict]:
-    """Run the cells as Ray tasks, as many at once as the cluster has room for; returns the failures, each
-    {"cell", "folder", "error"}. ``say(event)`` hears each cell start, finish or fail. A failed cell does
-    not stop the others. Ray is started here, and shut down at the end, unless it already runs."""
+@contextmanager
+def connect(options: RayOptions, device: str):
+    """Ray, started here (and shut down at the end) or joined at ``options.address``, once it is known to
+    have room for a cell: a node with the cores and GPUs one asks for. Inside a running Ray (a test's,
+    a notebook's), that one."""
     ray = ray_module()
-    worker_device = cell_device(device, options)
+    cell_device(device, options)
     started_here = not ray.is_initialized()
     if started_here:
         if options.address is None:
+            # A local Ray serves this machine alone: its services listen on the loopback only, as Ray's do on
+            # macOS and Windows, where this switch is off by default.
+            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
             ray.init(include_dashboard=False, log_to_driver=False, logging_level="warning")
         else:
             ray.init(address=options.address, log_to_driver=False, logging_level="warning")
     try:
         _check_resources(ray, device, options)
-        return _run(ray, cells, settings, worker_device, grid, options, say or (lambda event: None))
+        yield ray
     finally:
         if started_here:
             ray.shutdown()
 
 
-def _run(ray, cells, settings, device, grid, options, say) -> list[dict]:
-    from ray.util.queue import Empty, Queue
+def run_on_ray(cells: list[Cell], settings: GridSettings, device: str, grid: Path, options: RayOptions,
+               say=None) -> list[dict]:
+    """Run the cells as Ray tasks (inside ``connect``), as many at once as the cluster has room for; returns
+    the failures, each {"cell", "folder", "error"}. ``say(event)`` hears each cell start, finish or fail. A
+    failed cell does not stop the others."""
+    ray = ray_module()
+    return _run(ray, cells, settings, cell_device(device, options), grid, options, say or (lambda event: None))
 
-    queue = Queue(actor_options={"num_cpus": 0})
+
+def _run(ray, cells, settings, device, grid, options, say) -> list[dict]:
+    events = ray.remote(num_cpus=0)(Events).remote()
     task = ray.remote(_cell_task).options(
         num_cpus=options.cpus_per_cell, num_gpus=options.gpus_per_cell if device != "cpu" else 0,
         max_retries=options.retries, retry_exceptions=False)
-    pending = {task.remote(cell, settings, device, str(grid), queue): cell for cell in cells}
+    pending = {task.remote(cell, settings, device, str(grid), events): cell for cell in cells}
     failures = []
 
     def drain():
-        while True:
-            try:
-                say(queue.get_nowait())
-            except Empty:
-                return
+        for event in ray.get(events.take.remote()):
+            say(event)
 
     try:
         while pending:
@@ -136,7 +162,7 @@ def _run(ray, cells, settings, device, grid, options, say) -> list[dict]:
             ray.cancel(ref, force=True)
         raise
     finally:
-        ray.kill(queue.actor)
+        ray.kill(events)
     return failures
 
 

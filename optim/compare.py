@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,36 +91,27 @@ def compare(out: Path, targets, methods, budget: int, seeds: int, population: in
     started = time.perf_counter()
     out = Path(out).resolve()
     asked = make_settings(targets, methods, budget, seeds, population, spec, relax, per_seed=ray is not None)
-    if ray is not None:
-        from .cluster import cell_device, ray_module
+    if ray is None:
+        session = nullcontext()
+    else:
+        from .cluster import connect, run_on_ray
 
-        ray_module()  # how to install Ray, before any folder is made
-        cell_device(device, ray)
-    settings = open_grid(out, asked)
-    cells = plan(out, settings)
-    todo = [c for c in cells if not is_complete(c)]
-    say = Reporter(len(cells), progress, bar=ray is not None)
-    for cell in cells:
-        if cell not in todo:
-            say({"event": "skipped", "cell": cell.label})
-    failures = []
-    try:
-        if ray is not None:
-            from .cluster import run_on_ray
-
-            failures = run_on_ray(todo, settings, device, out, ray, say)
-        else:
-            for cell in todo:
-                try:
-                    result = run_cell(cell, settings, device, progress, report=say)
-                except Exception as exc:  # recorded in its cell.json with the traceback; the others go on
-                    error = f"{type(exc).__name__}: {exc}"
-                    failures.append({"cell": cell.label, "folder": str(cell.folder), "error": error})
-                    say({"event": "failed", "cell": cell.label, "error": error})
-                else:
-                    say({"event": result["state"], "cell": cell.label, "wall_s": result["wall_s"]})
-    finally:
-        say.close()
+        session = connect(ray, device)  # how to install Ray, or what the cluster lacks, before any folder is made
+    with session:
+        settings = open_grid(out, asked)
+        cells = plan(out, settings)
+        todo = [c for c in cells if not is_complete(c)]
+        say = Reporter(len(cells), progress, bar=ray is not None)
+        for cell in cells:
+            if cell not in todo:
+                say({"event": "skipped", "cell": cell.label})
+        try:
+            if ray is not None:
+                failures = run_on_ray(todo, settings, device, out, ray, say)
+            else:
+                failures = run_here(todo, settings, device, progress, say)
+        finally:
+            say.close()
     rows, all_curves = collect(cells, settings)
     for target in dict.fromkeys(c.name for c in cells):
         shown = {m: all_curves[(target, m)] for m in settings.methods if (target, m) in all_curves}
@@ -135,6 +127,21 @@ def compare(out: Path, targets, methods, budget: int, seeds: int, population: in
         failed_path.unlink()
     return Comparison(rows=rows, failures=failures, ran=len(todo), skipped=len(cells) - len(todo),
                       wall_s=time.perf_counter() - started, per_seed=settings.per_seed)
+
+
+def run_here(cells, settings, device: str, progress: bool, say) -> list[dict]:
+    """The cells one after another in this process; returns the failures ({"cell", "folder", "error"})."""
+    failures = []
+    for cell in cells:
+        try:
+            result = run_cell(cell, settings, device, progress, report=say)
+        except Exception as exc:  # recorded in its cell.json with the traceback; the others go on
+            error = f"{type(exc).__name__}: {exc}"
+            failures.append({"cell": cell.label, "folder": str(cell.folder), "error": error})
+            say({"event": "failed", "cell": cell.label, "error": error})
+        else:
+            say({"event": result["state"], "cell": cell.label, "wall_s": result["wall_s"]})
+    return failures
 
 
 def missing(cells, rows, failures) -> list[str]:
@@ -181,8 +188,8 @@ def markdown(rows, budget, seeds, spec, failures=(), incomplete=()) -> str:
                      f"{r['std_error']:.2%} | {r['evaluations']} | {r['wall_s']:.1f} |")
     if failures:
         lines += ["", "## Failed cells", "",
-                  "Their target and method have no row. The traceback is in each cell's cell.json, where Ray "
-                  "did not lose the worker; rerun the same command to resume them from their checkpoints.", ""]
+                  "Their target and method have no row. Each cell's cell.json has the traceback (unless its "
+                  "process died); rerun the same command to resume them from their checkpoints.", ""]
         lines += [f"- {f['cell']} ({f['folder']}): {f['error']}" for f in failures]
     if incomplete:
         lines += ["", "## Not finished", "", "Rerun the same command to finish: " + ", ".join(incomplete) + "."]

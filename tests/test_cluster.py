@@ -16,9 +16,10 @@ from optim.cluster import RayOptions  # noqa: E402
 from optim.compare import compare  # noqa: E402
 from sim import SheetSpec  # noqa: E402
 
-# compare --quick (15-voxel sheet, budget 40, 2 seeds, population 10) on one target and three methods: the
-# GA's cells take 4 generations, so one can be killed after its second.
-GRID = dict(targets=["saddle"], methods=["memetic", "ga", "ppo"], budget=40, seeds=2, population=10,
+# compare --quick (15-voxel sheet, budget 40, 2 seeds, population 10) on one target and two methods: the
+# GA's cells take 4 generations, so one can be killed after its second. (PPO is left out for time: its cells
+# take three times as long.)
+GRID = dict(targets=["saddle"], methods=["memetic", "ga"], budget=40, seeds=2, population=10,
             spec=SheetSpec(diameter_voxels=15))
 SAME = ("method", "target", "seeds", "budget_per_seed", "evaluations", "mean_error", "best_error", "std_error",
         "errors")
@@ -26,6 +27,7 @@ SAME = ("method", "target", "seeds", "budget_per_seed", "evaluations", "mean_err
 
 @pytest.fixture(scope="module")
 def ray_session():
+    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # on the loopback only, as compare's own
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="warning")
     yield
     ray.shutdown()
@@ -81,14 +83,14 @@ def test_a_killed_cell_is_named_and_the_others_finish(on_ray):
     assert on_ray["state_after_kill"]["state"] == "running"  # it died mid-run, before its end
     assert [f["cell"] for f in first.failures] == ["saddle ga seed 1"]
     assert "died" in first.failures[0]["error"] or "Crashed" in first.failures[0]["error"]
-    assert {r["method"] for r in first.rows} == {"memetic", "ppo"}  # GA, with a seed missing, has no row
+    assert [r["method"] for r in first.rows] == ["memetic"]  # GA, with a seed missing, has no row
     text = on_ray["first_md"]
     assert "## Failed cells" in text and "saddle ga seed 1" in text and "| saddle | ga |" not in text
 
 
 def test_the_rerun_resumes_the_killed_cell_from_its_checkpoint(on_ray):
     second, victim = on_ray["second"], on_ray["victim"]
-    assert second.failures == [] and second.ran == 1 and second.skipped == 5
+    assert second.failures == [] and second.ran == 1 and second.skipped == 3
     timing = json.loads((victim / "timing.json").read_text())
     kept = on_ray["killed"]["timing"]
     # The generations done before the kill are the run's first ones, untouched: it went on, not over.
@@ -101,7 +103,7 @@ def test_the_rerun_resumes_the_killed_cell_from_its_checkpoint(on_ray):
 def test_ray_gives_the_numbers_and_designs_of_the_plain_comparison(on_ray, plain):
     plain_out, expected = plain
     rows = on_ray["second"].rows
-    assert [r["method"] for r in rows] == ["memetic", "ga", "ppo"]
+    assert [r["method"] for r in rows] == ["memetic", "ga"]
     for got, want in zip(rows, expected.rows):
         assert {k: got[k] for k in SAME} == {k: want[k] for k in SAME}
     for method in GRID["methods"]:
@@ -116,6 +118,6 @@ def test_ray_gives_the_numbers_and_designs_of_the_plain_comparison(on_ray, plain
 
 def test_a_rerun_of_a_finished_comparison_does_no_new_work(on_ray):
     third = on_ray["third"]
-    assert third.ran == 0 and third.skipped == 6 and third.failures == []
+    assert third.ran == 0 and third.skipped == 4 and third.failures == []
     assert {p: p.stat().st_mtime_ns for p in on_ray["files"]} == on_ray["files"]
     assert [r["errors"] for r in third.rows] == [r["errors"] for r in on_ray["second"].rows]
