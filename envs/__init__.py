@@ -9,6 +9,7 @@ pass ``max_episode_steps=2 * K + 1`` to ``make``.
 import gymnasium
 
 from .fiber_sheet import FiberSheetEnv
+from .held_out import HeldOutTarget, held_out_set
 from .targets import TargetDistribution
 from .vector import FiberSheetVectorEnv
 
@@ -20,4 +21,4 @@ if "FiberSheet-v0" not in gymnasium.registry:
         max_episode_steps=11,  # one past the 2k = 10 fibers: a safety cap, never the end
     )
 
-__all__ = ["FiberSheetEnv", "FiberSheetVectorEnv", "TargetDistribution"]
+__all__ = ["FiberSheetEnv", "FiberSheetVectorEnv", "HeldOutTarget", "TargetDistribution", "held_out_set"]

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from sim import FiberPattern, RelaxConfig, SheetSpec, simulate
+from sim.fibers import fiber_mask
 from sim.grid import disc_mask
 from sim.metrics import simulation_error
 from sim.spec import as_spec
@@ -129,7 +132,10 @@ class FiberSheetEnv(gym.Env):
             align = None if self.distribution is not None else alignment_for(target)
         self.align = align
         self.target = self.fixed_target
+        self._scaled_for = None
         self._fibers = {"top": [], "bottom": []}
+        self._masks = {"top": np.zeros(n * n, np.float32), "bottom": np.zeros(n * n, np.float32)}
+        self._design = {"top": [], "bottom": []}
         self._error = np.nan
         self._shape = None
 
@@ -145,28 +151,45 @@ class FiberSheetEnv(gym.Env):
         a = np.asarray(action)
         if a.shape != (4,):
             raise ValueError(f"action must have shape (4,), got {a.shape}")
+        return tuple(int(v) for v in self.decode_batch(a[None])[0])
+
+    def decode_batch(self, actions) -> np.ndarray:
+        """int64 (B, 4) grid indices from a batch of actions (B, 4); the first bad action raises ValueError."""
+        a = np.asarray(actions)
         if self.action_type == "box":
             a = a.astype(np.float64)
-            if not np.isfinite(a).all():
-                raise ValueError(f"action {a.tolist()} contains NaN or infinity")
-            if (a < -1).any() or (a > 1).any():
-                raise ValueError(f"action {a.tolist()} is outside the action space [-1, 1]^4")
-            return tuple(int(v) for v in np.rint((a + 1) / 2 * (self.n - 1)))
+            bad = ~np.isfinite(a).all(axis=1)
+            if bad.any():
+                raise ValueError(f"action {a[bad][0].tolist()} contains NaN or infinity")
+            bad = ((a < -1) | (a > 1)).any(axis=1)
+            if bad.any():
+                raise ValueError(f"action {a[bad][0].tolist()} is outside the action space [-1, 1]^4")
+            return np.rint((a + 1) / 2 * (self.n - 1)).astype(np.int64)
         if not np.issubdtype(a.dtype, np.integer):
-            if not np.isfinite(a.astype(np.float64)).all() or (a != np.round(a)).any():
-                raise ValueError(f"action {a.tolist()} must be 4 integer grid indices")
-        if (a < 0).any() or (a >= self.n).any():
-            raise ValueError(f"action {a.tolist()} is outside the action space (indices 0..{self.n - 1})")
-        return tuple(int(v) for v in a)
+            f = a.astype(np.float64)
+            bad = ~(np.isfinite(f) & (f == np.round(f))).all(axis=1)
+            if bad.any():
+                raise ValueError(f"action {a[bad][0].tolist()} must be 4 integer grid indices")
+        bad = ((a < 0) | (a >= self.n)).any(axis=1)
+        if bad.any():
+            raise ValueError(f"action {a[bad][0].tolist()} is outside the action space (indices 0..{self.n - 1})")
+        return a.astype(np.int64)
 
     def place(self, action) -> bool:
         """Add the fiber of ``action``; True when the design is complete and must be simulated."""
+        return self.add_fiber(self.decode(action))
+
+    def add_fiber(self, fiber: tuple[int, int, int, int]) -> bool:
+        """``place`` for a fiber already decoded to grid indices (the vector env decodes a whole batch at once)."""
         if self.target is None:
             raise RuntimeError("call reset() before step()")
         if self.placed >= 2 * self.k:
             raise RuntimeError("the episode is over; call reset()")
-        fiber = self.decode(action)
-        self._fibers["top" if len(self._fibers["top"]) < self.k else "bottom"].append(fiber)
+        face = "top" if len(self._fibers["top"]) < self.k else "bottom"
+        self._fibers[face].append(fiber)
+        self._design[face].append(list(fiber))
+        # The observation's masks grow with each fiber instead of being rasterized again at every step.
+        self._masks[face][_cells(fiber, self.n)] = 1.0
         return self.placed == 2 * self.k or self.reward_mode == "delta"
 
     def finish(self, heights, diverged: bool, converged: bool):
@@ -185,26 +208,51 @@ class FiberSheetEnv(gym.Env):
 
     def _info(self, converged: bool, diverged: bool = False) -> dict:
         error = None if np.isnan(self._error) else self._error
-        return {"error": error, "design": self.pattern().to_dict(), "converged": converged,
-                "diverged": diverged}
+        design = {face: list(self._design[face]) for face in ("top", "bottom")}
+        return {"error": error, "design": design, "converged": converged, "diverged": diverged}
 
     def begin(self):
         if self.distribution is not None:
             self.target = self.distribution.sample(self.np_random)[0]
         self._fibers = {"top": [], "bottom": []}
+        self._masks = {"top": np.zeros(self.n * self.n, np.float32), "bottom": np.zeros(self.n * self.n, np.float32)}
+        self._design = {"top": [], "bottom": []}
         self._shape = None
         self._error = self._flat_error() if self.reward_mode == "delta" else np.nan
+
+    def snapshot(self) -> dict:
+        """Everything an episode in progress depends on (target, fibers, error so far, random stream), so a
+        training run can be checkpointed and resumed exactly; ``restore`` puts it back."""
+        return {"target": self.target, "fibers": {f: list(v) for f, v in self._fibers.items()},
+                "error": self._error, "shape": self._shape, "np_random": self.np_random.bit_generator.state}
+
+    def restore(self, snap: dict):
+        self.target = snap["target"]
+        self._fibers = {f: list(map(tuple, v)) for f, v in snap["fibers"].items()}
+        self._masks = {f: self.pattern().mask(f, self.n).ravel().astype(np.float32) for f in ("top", "bottom")}
+        self._design = {f: [list(fiber) for fiber in v] for f, v in self._fibers.items()}
+        self._error, self._shape = snap["error"], snap["shape"]
+        self.np_random.bit_generator.state = snap["np_random"]
 
     def _flat_error(self) -> float:
         flat = _flat_top(self.spec_sheet, self.relax, self.device)
         return float(simulation_error(flat, self.target, align=self.align))
 
-    def observation(self) -> dict:
-        scaled = np.clip(np.nan_to_num(self.target / self.height_scale_m), -10, 10)
+    def _scaled_target(self) -> np.ndarray:
+        """float32 (n*n,): the target as the observation shows it, worked out once per target."""
+        if self._scaled_for is not self.target:
+            scaled = np.clip(np.nan_to_num(self.target / self.height_scale_m), -10, 10)
+            self._scaled, self._scaled_for = scaled.astype(np.float32).ravel(), self.target
+        return self._scaled
+
+    def observation(self, copy: bool = True) -> dict:
+        """The observation (see the table above); copy=False gives the env's own arrays, for a caller that only
+        copies them on (the vector env)."""
+        take = np.copy if copy else (lambda a: a)  # noqa: E731
         return {
-            "target": scaled.astype(np.float32).ravel(),
-            "top": self.pattern().mask("top", self.n).astype(np.float32).ravel(),
-            "bottom": self.pattern().mask("bottom", self.n).astype(np.float32).ravel(),
+            "target": take(self._scaled_target()),
+            "top": take(self._masks["top"]),
+            "bottom": take(self._masks["bottom"]),
             "remaining": np.int64(2 * self.k - self.placed),
         }
 
@@ -229,6 +277,12 @@ class FiberSheetEnv(gym.Env):
         from .render import render_rgb
 
         return render_rgb(self.target, self.pattern(), self._shape, self._error)
+
+
+@lru_cache(maxsize=65536)
+def _cells(fiber: tuple[int, int, int, int], n: int) -> np.ndarray:
+    """The flat indices of a fiber's voxels in the observation's grids (a training run places millions)."""
+    return np.flatnonzero(fiber_mask(fiber, n))
 
 
 _FLAT = {}

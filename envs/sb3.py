@@ -31,7 +31,7 @@ class SB3VecEnv(VecEnv):
         self._actions = np.asarray(actions)
 
     def step_wait(self):
-        obs, rewards, terminated, truncated, _ = self.venv.step(self._actions)
+        obs, rewards, terminated, truncated = self.venv.advance(self._actions)
         dones = terminated | truncated
         out = []
         for i, env_info in enumerate(self.venv.env_infos):
@@ -42,6 +42,14 @@ class SB3VecEnv(VecEnv):
             info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
             out.append(info)
         return obs, rewards.astype(np.float32), dones, out
+
+    def snapshot(self) -> list[dict]:
+        return self.venv.snapshot()
+
+    def restore(self, snaps: list[dict]):
+        """Put every episode back as ``snapshot`` found it; returns the observations (what SB3 keeps as its
+        last observation)."""
+        return self.venv.restore(snaps)
 
     def close(self):
         self.venv.close()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
+from gymnasium.vector.utils import batch_space, create_empty_array
 
 from sim import simulate
 
@@ -26,8 +26,10 @@ class FiberSheetVectorEnv(VectorEnv):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         kwargs.pop("max_episode_steps", None)
-        self.envs = [FiberSheetEnv(**kwargs) for _ in range(num_envs)]
-        first = self.envs[0]
+        first = FiberSheetEnv(**kwargs)
+        if first.distribution is not None:  # one distribution for all: its pool of shapes is simulated once
+            kwargs["target"] = first.distribution
+        self.envs = [first] + [FiberSheetEnv(**kwargs) for _ in range(num_envs - 1)]
         self.num_envs = num_envs
         self.single_observation_space = first.observation_space
         self.single_action_space = first.action_space
@@ -37,7 +39,9 @@ class FiberSheetVectorEnv(VectorEnv):
         self._obs = create_empty_array(self.single_observation_space, num_envs)
 
     def _observations(self, obs_list):
-        self._obs = concatenate(self.single_observation_space, obs_list, self._obs)
+        for i, o in enumerate(obs_list):
+            for key, value in o.items():
+                self._obs[key][i] = value
         return {k: v.copy() for k, v in self._obs.items()}
 
     def reset(self, *, seed=None, options=None):
@@ -56,11 +60,21 @@ class FiberSheetVectorEnv(VectorEnv):
         return self._observations(obs), infos
 
     def step(self, actions):
+        obs, rewards, terminated, truncated = self.advance(actions)
+        infos = {}
+        for i, info in enumerate(self.env_infos):
+            infos = self._add_info(infos, info, i)
+        return obs, rewards, terminated, truncated, infos
+
+    def advance(self, actions):
+        """``step`` without Gymnasium's batched info dict: (obs, rewards, terminated, truncated); the infos are
+        left in ``env_infos``, one plain dict per episode (what the SB3 adapter reads)."""
         actions = np.asarray(actions)
         expected = (self.num_envs,) + self.single_action_space.shape
         if actions.shape != expected:
             raise ValueError(f"actions must have shape {expected}, got {actions.shape}")
-        needs = [env.place(a) for env, a in zip(self.envs, actions)]
+        fibers = self.envs[0].decode_batch(actions)
+        needs = [env.add_fiber(tuple(f.tolist())) for env, f in zip(self.envs, fibers)]
         todo = [i for i, need in enumerate(needs) if need]
         shapes = {}
         if todo:
@@ -72,20 +86,31 @@ class FiberSheetVectorEnv(VectorEnv):
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
-        infos, obs = {}, []
-        self.env_infos = []  # the same infos, one plain dict per episode (for the SB3 adapter)
+        obs = []
+        self.env_infos = []
         for i, env in enumerate(self.envs):
             heights, diverged, converged = shapes.get(i, (None, False, False))
             rewards[i], terminated[i], info = env.finish(heights, diverged, converged)
-            o = env.observation()
             if terminated[i]:
-                final = {"final_obs": o, "final_info": info}
+                final = {"final_obs": env.observation(), "final_info": info}
                 env.begin()
-                o, info = env.observation(), {**env._info(converged=False), **final}
+                o, info = env.observation(copy=False), {**env._info(converged=False), **final}
+            else:
+                o = env.observation(copy=False)
             obs.append(o)
             self.env_infos.append(info)
-            infos = self._add_info(infos, info, i)
-        return self._observations(obs), rewards, terminated, truncated, infos
+        return self._observations(obs), rewards, terminated, truncated
+
+    def snapshot(self) -> list[dict]:
+        """Each episode's state (``FiberSheetEnv.snapshot``), for an exact checkpoint."""
+        return [env.snapshot() for env in self.envs]
+
+    def restore(self, snaps: list[dict]):
+        if len(snaps) != self.num_envs:
+            raise ValueError(f"a snapshot of {len(snaps)} episodes cannot restore {self.num_envs}")
+        for env, snap in zip(self.envs, snaps):
+            env.restore(snap)
+        return self._observations([env.observation(copy=False) for env in self.envs])
 
     def render(self):
         return tuple(env.render() for env in self.envs)
