@@ -209,33 +209,88 @@ def cmd_template(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from optim.rl import train
+    from optim.rl import RLConfig, rollout_plan, train
+    from optim.run import cpu_seconds, gpu_seconds, human_duration
+    from sim.devices import resolve_devices, usable_cores
     from sim.spec import RelaxConfig
 
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
-    summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k,
-                    algo=args.algo, spec=sheet_spec(args, 50), relax=RelaxConfig(),
-                    device=_device(args.device), num_envs=args.envs, resume=args.resume)
+    config = RLConfig(algo=args.algo, policy_net=args.policy_net, reward=args.reward, action=args.action,
+                      num_envs=args.envs, episodes_per_rollout=args.episodes_per_rollout, pool_size=args.pool_size,
+                      checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
+                      held_out_per_family=args.held_out_per_family, policy_device=args.policy_device)
+    spec, device = sheet_spec(args, 50), _device(args.device)
+    plan = rollout_plan(args.budget, k, config)
+    # Beside training: the distribution's pool, the held-out set's own random designs (4 a family member), and
+    # each evaluation of the policy on the held-out set (or on its one target).
+    evaluations = 1 + (plan["sheets"] // config.eval_every if config.eval_every else 0)
+    per_eval = 6 * config.held_out_per_family if args.target == "distribution" else 1
+    extra = config.pool_size + 4 * config.held_out_per_family if args.target == "distribution" else 0
+    sheets, n = (plan["sheets"] + evaluations * per_eval) * args.seeds + extra, spec.diameter_voxels
+    devices = resolve_devices(device)
+    seconds = gpu_seconds(sheets, n, len(devices)) if devices[0].startswith("cuda") else \
+        cpu_seconds(sheets, n, usable_cores())
+    rounded = "" if plan["sheets"] == args.budget else " (the budget rounded down to whole rollouts)"
+    print(f"training on {plan['sheets']:,} sheets per seed{rounded}: {plan['rollouts']} rollouts of "
+          f"{plan['episodes_per_rollout']} episode(s) in each of {plan['num_envs']} envs; about {sheets:,} "
+          f"{n}-voxel sheets to simulate in all, typically {human_duration(seconds)} of simulation on "
+          f"{'the GPU' if devices[0].startswith('cuda') else 'the CPU'}, plus the network's training")
+    summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k, config=config,
+                    spec=spec, relax=RelaxConfig(), device=device, resume=args.resume)
     print(f"best design seen in training: {summary['best_error']:.2%} after {summary['evaluations']} simulated sheets")
-    print(f"policies and TensorBoard logs in {args.out}/ (model_seed*.zip, tb/)")
+    import json
+
+    for seed in range(args.seeds):
+        card = json.loads((args.out / f"model_seed{seed}.card.json").read_text())
+        result = card["evaluation"]["summary"]
+        what = f"held-out error ({result['targets']} held-out targets)" if result["what"] == "held_out" else \
+            "error on its target"
+        print(f"seed {seed}: one-shot {what}: mean {result['mean_error']:.2%}, median {result['median_error']:.2%}")
+    print(f"policies, model cards and TensorBoard logs in {args.out}/ (model_seed*.zip, model_seed*.card.json, tb/)")
     return 0
 
 
 def cmd_design(args) -> int:
     import json
 
-    from optim.rl import design
+    from optim.amortized import design, held_out_report, refine
+    from optim.policy import load_policy
     from sim.fibers import FiberPattern
 
-    result = design(args.policy, args.target, device=_device(args.device))
-    how = "" if "error_eq1" not in result else \
-        f" with the offset and tilt to the target removed (the literal Eq. 1: {result['error_eq1']:.2%})"
-    print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%}{how} "
-          f"({result['total_s']:.2f} s with the simulation)")
+    device = _device(args.device)
+    if args.held_out:
+        if args.out is None:
+            raise ValueError("--held-out writes a folder of results: give it with --out DIR")
+        held_out_report(args.policy, args.out, refine_sheets=args.refine or 0, seed=args.seed,
+                        device=device, resume=args.resume)
+        print((args.out / "held_out.md").read_text())
+        print(f"results in {args.out}/ (held_out.json, held_out.md, held_out.png, targets/*.npy"
+              + (", refine/*/)" if args.refine else ")"))
+        return 0
+    if args.refine is not None:
+        if args.run is None:
+            raise ValueError("--refine runs a search with its own run folder: give it with --run DIR")
+        model, meta = load_policy(args.policy)
+        found = refine(args.run, args.target, model, meta, budget=args.refine, seed=args.seed, device=device,
+                       resume=args.resume, policy_path=args.policy)
+        best = found["designs"][found["best_trial"]]
+        result = {"error": found["best_error"], "design": {f: best[f] for f in ("top", "bottom")},
+                  "sheet": found["sheet"], "policy_error": found["policy_error"]}
+        if "error_eq1" in best:
+            result["error_eq1"] = best["error_eq1"]
+        print(f"the policy's design: {found['policy_error']:.2%}; after {found['evaluations']} sheets of refinement "
+              f"(the policy's design among them): {found['best_error']:.2%}")
+        print(f"the search's run folder: {args.run}/ (best.json, heights.png, fibers.png, error.png, policy.json)")
+    else:
+        result = design(args.policy, args.target, device=device)
+        print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%}"
+              + ("" if "error_eq1" not in result else
+                 f" with the offset and tilt to the target removed (the literal Eq. 1: {result['error_eq1']:.2%})")
+              + f" ({result['total_s']:.2f} s with the simulation)")
     n = result["sheet"]["diameter_voxels"]
-    warn_fibers(FiberPattern.from_dict(result["design"], n), n, "the policy's design")
+    warn_fibers(FiberPattern.from_dict(result["design"], n), n, "the design")
     # The sheet goes with the fibers, so simulate, template and capture take the right one.
-    keep = {k: result[k] for k in ("error", "error_eq1", "sheet") if k in result}
+    keep = {k: result[k] for k in ("error", "error_eq1", "policy_error", "sheet") if k in result}
     # One key a line, each face's fibers on its line: readable on a terminal, and still JSON.
     text = "{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in {**result["design"], **keep}.items()) \
         + "\n}"
@@ -330,26 +385,61 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train an RL policy (stable-baselines3) on FiberSheet-v0")
     tr.add_argument("--algo", default="ppo", help="ppo (default) or sac")
-    tr.add_argument("--target", default="saddle", help="saddle, monkey_saddle, PATH.npy, or distribution")
-    tr.add_argument("--budget", type=int, default=2400, help="simulated sheets per seed (default 2400)")
+    tr.add_argument("--target", default="saddle",
+                    help="saddle, monkey_saddle, PATH.npy, or distribution (rotated and scaled saddles and monkey "
+                         "saddles, and shapes of random designs: a designer for targets it has not seen)")
+    tr.add_argument("--budget", type=int, default=2400,
+                    help="simulated sheets per seed (default 2400), rounded down to whole rollouts")
     tr.add_argument("--seeds", type=int, default=1, help="policies trained one after another, seeds 0..N-1 "
                                                           "(default 1), each on the whole --budget")
     tr.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
+    tr.add_argument("--policy-net", default="cnn",
+                    help="cnn (default): a small CNN over the target and fiber grids; mlp: stable-baselines3's "
+                         "flat MLP")
+    tr.add_argument("--reward", default="final", help="final (default): minus the error once the design is "
+                                                      "complete; delta: the drop in error at every fiber (every "
+                                                      "step is simulated, so an episode costs 2k sheets)")
+    tr.add_argument("--action", default="box", help="box (default): endpoints in [-1, 1]; discrete: grid indices")
     tr.add_argument("--envs", type=int, default=8,
-                    help="episodes run side by side, their sheets simulated as one batch (default 8)")
+                    help="episodes run side by side, their sheets simulated as one batch (default 8; a GPU "
+                         "takes hundreds)")
+    tr.add_argument("--episodes-per-rollout", type=int, default=2,
+                    help="episodes each env plays between two updates of the policy (default 2)")
+    tr.add_argument("--pool-size", type=int, default=64,
+                    help="random designs simulated for the distribution's design family (default 64)")
+    tr.add_argument("--checkpoint-every", type=int, default=512,
+                    help="sheets between checkpoints, rounded up to whole rollouts (default 512)")
+    tr.add_argument("--eval-every", type=int, default=0,
+                    help="sheets between one-shot evaluations on the held-out set, logged to TensorBoard "
+                         "(default 0: at the end only)")
+    tr.add_argument("--held-out-per-family", type=int, default=2,
+                    help="held-out targets per family for the model card (6 families; default 2)")
     add_sheet_options(tr, 50)
-    tr.add_argument("--device", default="cpu", help="the simulator's device (the policy trains on the CPU): "
-                                                     + DEVICE_HELP)
+    tr.add_argument("--device", default="cpu", help="the simulator's device: " + DEVICE_HELP)
+    tr.add_argument("--policy-device", default="auto",
+                    help="where the network trains: auto (default: the GPU when the simulator uses one), cpu, cuda")
     tr.add_argument("--out", type=Path, required=True,
-                    help="folder for the policies (model_seed*.zip), best.json, history.json and tb/")
-    tr.add_argument("--resume", action="store_true", help="continue the training in --out from its checkpoint")
+                    help="folder for the policies (model_seed*.zip), their model cards, best.json, history.json and "
+                         "tb/")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue the training in --out from its checkpoint (a larger --budget trains on)")
     tr.set_defaults(func=cmd_train)
 
-    d = sub.add_parser("design", help="design fibers for a target with a trained policy (one episode)")
+    d = sub.add_parser("design", help="design fibers for a target with a trained policy, in one pass or as the "
+                                      "start of a short search")
     d.add_argument("--policy", type=Path, required=True, help="a model_seed*.zip written by train")
-    d.add_argument("--target", required=True, help="saddle, monkey_saddle or PATH.npy")
+    which = d.add_mutually_exclusive_group(required=True)
+    which.add_argument("--target", help="saddle, monkey_saddle or PATH.npy")
+    which.add_argument("--held-out", action="store_true",
+                       help="score the policy on its fixed held-out set (the model card's), written to --out DIR")
+    d.add_argument("--refine", type=int, metavar="SHEETS",
+                   help="refine the policy's design with the default optimizer (memetic) for this many sheets, "
+                        "the policy's design among them")
+    d.add_argument("--run", type=Path, help="with --refine and --target: the search's run folder")
+    d.add_argument("--seed", type=int, default=0, help="seed of the refinement and of the policy's samples (0)")
+    d.add_argument("--resume", action="store_true", help="continue an interrupted refinement")
     d.add_argument("--device", default="cpu", help="where to simulate the design: " + DEVICE_HELP)
-    d.add_argument("--out", type=Path, help="write the design JSON here")
+    d.add_argument("--out", type=Path, help="write the design JSON here (with --held-out: a folder for the results)")
     d.set_defaults(func=cmd_design)
 
     cp = sub.add_parser("compare", help="compare optimizers on equal budgets of simulated sheets")

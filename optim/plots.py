@@ -71,4 +71,29 @@ def error_curve(path, generations, best_by_trial, label="best error"):
     plt.close(fig)
 
 
-__all__ = ["draw_fibers", "error_curve", "fiber_layouts", "height_comparison"]
+def target_rows(path, targets, shapes, names, columns, errors, patterns=None):
+    """One row per target: the target, then each column's shape for it (``shapes[c][r]``, (n, n) metres) with its
+    error (``errors[c][r]``), on one symmetric scale per row. Each shape is drawn with its least-squares offset
+    and tilt to the target removed, as a user's target is scored. patterns: ``[c][r]`` FiberPatterns or None."""
+    cols = 1 + len(columns)
+    fig, axes = plt.subplots(len(targets), cols, figsize=(4.2 * cols, 3.6 * len(targets)), squeeze=False)
+    for r, (target, name) in enumerate(zip(targets, names)):
+        inside = np.isfinite(target)
+        basis = plane_basis(target.shape[0], inside)
+        row = []
+        for c in range(len(columns)):
+            shape = np.array(shapes[c][r], float)
+            if np.isfinite(shape[inside]).all():
+                shape[inside] = target[inside] + remove_plane(shape[inside] - target[inside], basis)
+            row.append(shape)
+        vmax = shared_scale_mm(target, *row)
+        height_panel(axes[r, 0], target, f"{name}: target", vmax_mm=vmax)
+        for c, (shape, column) in enumerate(zip(row, columns)):
+            pattern = None if patterns is None else patterns[c][r]
+            height_panel(axes[r, c + 1], shape, f"{column}: {errors[c][r]:.1%}", pattern, vmax_mm=vmax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+__all__ = ["draw_fibers", "error_curve", "fiber_layouts", "height_comparison", "target_rows"]

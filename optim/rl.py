@@ -1,16 +1,37 @@
 """Reinforcement learning on FiberSheet-v0 with stable-baselines3, through the native vector env.
 
-``train`` runs PPO (default) or SAC on the batched simulator (``envs.sb3.SB3VecEnv``), logs to TensorBoard
-(``tensorboard_log``), saves a checkpoint every ``checkpoint_every`` sheets with the run's own bookkeeping,
-and resumes from the latest one. Every simulated sheet counts against the budget: one per episode.
-``design`` loads a trained policy and designs for a target in one deterministic episode.
+``train`` runs PPO (default) or SAC on the batched simulator (``envs.sb3.SB3VecEnv``): ``num_envs`` episodes
+side by side, the sheets that finish on a step simulated as one batch. The policy sees the observation's grids
+through a CNN (``optim.policy.GridCNN``) unless ``policy_net="mlp"``. Training goes in rollouts of
+``episodes_per_rollout`` episodes per env, each followed by an update; the budget of simulated sheets is
+rounded down to whole rollouts, so it is never exceeded and every sheet simulated is trained on.
+
+After every ``checkpoint_every`` sheets (at the end of a rollout) the checkpoint holds all that the rest of
+the run depends on: the model with its optimizer, SAC's replay buffer, every episode's state and random
+stream, and the random states of numpy, Python and torch. A run killed at any point resumes from it and
+ends exactly as an uninterrupted one; a finished run resumed with a larger budget trains on from where it
+stopped.
+
+Run folder:
+    config.json               the settings: RLConfig, sheet, target, budget, seeds, scoring
+    model_seed{s}.zip         the policy (stable-baselines3), rewritten at every checkpoint
+    model_seed{s}.card.json   its model card: what it was trained on and for how long, its held-out error
+    checkpoint_seed{s}.pkl    the exact training state
+    history.json              per rollout: sheets so far, the rollout's mean and median episode error, the best
+    best.json                 the best design each seed met in training
+    tb/                       TensorBoard: sheets_seed{s}/ (episode error and held-out error against sheets
+                              simulated), {algo}_seed{s}_1/ (stable-baselines3's losses against env steps)
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import pickle
+import random
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,12 +39,14 @@ import numpy as np
 from sim import RelaxConfig, SheetSpec
 from sim.targets import alignment_for, scoring
 
+from .tb import ScalarWriter
 
-class PolicyError(ValueError):
-    """A policy file that is missing, unreadable or made for another sheet or action space."""
+ALGOS = ("ppo", "sac")
+REWARDS = ("final", "delta")
+ACTIONS = ("box", "discrete")
 
 
-def _algo(name):
+def algo_class(name):
     from stable_baselines3 import PPO, SAC
 
     algos = {"ppo": PPO, "sac": SAC}
@@ -32,165 +55,311 @@ def _algo(name):
     return algos[name]
 
 
-def _callback(out: Path, state: dict, budget: int, checkpoint_every: int, model_path: Path, progress: bool,
-              label: str = ""):
+@dataclass(frozen=True, kw_only=True)
+class RLConfig:
+    """How a policy learns. num_envs: episodes side by side (one batch of sheets per simulation);
+    episodes_per_rollout: episodes per env between updates; minibatches: PPO's minibatches per epoch;
+    log_std_init: the starting log standard deviation of Box actions (in [-1, 1] units); pool_size: random
+    designs simulated for the distribution's design family; checkpoint_every, eval_every: sheets between
+    checkpoints and between held-out evaluations (0: at the end only), each rounded up to whole rollouts;
+    held_out_per_family, held_out_seed: the held-out set (``envs.held_out``) of the model card;
+    policy_device: where the network trains ("auto": the GPU when the simulator runs on one)."""
+
+    algo: str = "ppo"
+    policy_net: str = "cnn"
+    reward: str = "final"
+    action: str = "box"
+    num_envs: int = 8
+    episodes_per_rollout: int = 2
+    n_epochs: int = 5
+    minibatches: int = 4
+    learning_rate: float = 3e-4
+    gamma: float = 1.0
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.0
+    log_std_init: float = -0.5
+    pool_size: int = 64
+    checkpoint_every: int = 512
+    eval_every: int = 0
+    held_out_per_family: int = 2
+    held_out_seed: int = 2024
+    policy_device: str = "auto"
+
+    def __post_init__(self):
+        from .policy import POLICY_NETS
+
+        for name, allowed in (("algo", ALGOS), ("reward", REWARDS), ("action", ACTIONS), ("policy_net", POLICY_NETS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if self.algo == "sac" and self.action != "box":
+            raise ValueError("SAC needs continuous actions: use action box (or algo ppo for discrete actions)")
+        for name in ("num_envs", "episodes_per_rollout", "n_epochs", "minibatches", "pool_size", "checkpoint_every",
+                     "held_out_per_family"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not isinstance(self.eval_every, int) or self.eval_every < 0:
+            raise ValueError(f"eval_every must be a whole number of sheets (0: at the end only), "
+                             f"got {self.eval_every!r}")
+        if not (self.learning_rate > 0 and 0 < self.gamma <= 1 and 0 < self.gae_lambda <= 1 and self.ent_coef >= 0):
+            raise ValueError("learning_rate must be positive, gamma and gae_lambda in (0, 1], ent_coef >= 0")
+        if self.policy_device not in ("auto", "cpu") and not self.policy_device.startswith("cuda"):
+            raise ValueError(f"policy_device must be auto, cpu or cuda[:N], got {self.policy_device!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# Settings a run may change when it resumes: they decide when it saves and measures, not what it learns.
+RESUMABLE = ("checkpoint_every", "eval_every", "held_out_per_family", "held_out_seed", "policy_device")
+
+
+def sheets_per_episode(config: RLConfig, fibers_per_face: int) -> int:
+    """One sheet an episode, or one per fiber placed when every step is simulated (delta rewards)."""
+    return 2 * fibers_per_face if config.reward == "delta" else 1
+
+
+def rollout_plan(budget: int, fibers_per_face: int, config: RLConfig, shape: tuple[int, int] | None = None) -> dict:
+    """How ``budget`` sheets are spent: envs side by side, episodes per env per rollout, rollouts, sheets.
+
+    shape: (num_envs, episodes_per_rollout) of a run being resumed, which must not change."""
+    spe = sheets_per_episode(config, fibers_per_face)
+    episodes = budget // spe
+    if episodes < 1:
+        raise ValueError(f"budget {budget} is below one episode ({spe} sheets with reward {config.reward})")
+    if shape is None:
+        n_envs = min(config.num_envs, episodes)
+        per_env = max(1, min(config.episodes_per_rollout, episodes // n_envs))
+    else:
+        n_envs, per_env = shape
+    per_rollout = n_envs * per_env * spe
+    rollouts = budget // per_rollout
+    return {"num_envs": n_envs, "episodes_per_rollout": per_env, "sheets_per_episode": spe, "rollouts": rollouts,
+            "sheets_per_rollout": per_rollout, "sheets": rollouts * per_rollout}
+
+
+def _policy_device(config: RLConfig, device: str) -> str:
+    import torch
+
+    if config.policy_device != "auto":
+        return config.policy_device
+    return "cuda" if device.startswith("cuda") and torch.cuda.is_available() else "cpu"
+
+
+def _new_model(config: RLConfig, venv, plan: dict, k: int, budget: int, seed: int, policy_device: str):
+    from .policy import policy_kwargs
+
+    cls = algo_class(config.algo)
+    steps = 2 * k * plan["episodes_per_rollout"]
+    kwargs = dict(learning_rate=config.learning_rate, gamma=config.gamma, seed=seed, device=policy_device, verbose=0,
+                  policy_kwargs=policy_kwargs(config.policy_net, config.algo, config.action, config.log_std_init))
+    if config.algo == "ppo":
+        size = steps * plan["num_envs"]
+        parts = max(d for d in range(1, min(config.minibatches, size // 2) + 1) if size % d == 0)
+        kwargs.update(n_steps=steps, batch_size=size // parts, n_epochs=config.n_epochs, gae_lambda=config.gae_lambda,
+                      ent_coef=config.ent_coef)
+    else:
+        # The replay buffer holds every transition of the budget, and the first episode of each env is random.
+        kwargs.update(learning_starts=2 * k * plan["num_envs"], buffer_size=min(1_000_000, 2 * k * (budget + 1)),
+                      ent_coef="auto" if config.ent_coef == 0 else config.ent_coef)
+    return cls("MultiInputPolicy", venv, **kwargs)
+
+
+def _rng_states() -> dict:
+    import torch
+
+    return {"numpy": np.random.get_state(), "python": random.getstate(), "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+
+
+def _set_rng_states(states: dict):
+    import torch
+
+    np.random.set_state(states["numpy"])
+    random.setstate(states["python"])
+    torch.set_rng_state(states["torch"])
+    if states["cuda"] is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["cuda"])
+
+
+def save_checkpoint(path: Path, model, venv, progress: dict):
+    """Everything the rest of a seed's training depends on, in one file replaced atomically."""
+    buffer = io.BytesIO()
+    model.save(buffer)
+    state = {"model": buffer.getvalue(), "envs": venv.snapshot(), "rng": _rng_states(),
+             "action_space_rng": model.action_space.np_random.bit_generator.state,
+             "last_episode_starts": model._last_episode_starts, "progress": progress,
+             "replay_buffer": pickle.dumps(model.replay_buffer) if hasattr(model, "replay_buffer") else None}
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_bytes(pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, config: RLConfig, venv, policy_device: str):
+    """(model, progress) as ``save_checkpoint`` left them, the envs and random states restored."""
+    state = pickle.loads(path.read_bytes())
+    model = algo_class(config.algo).load(io.BytesIO(state["model"]), env=venv, device=policy_device)
+    if state["replay_buffer"] is not None:
+        model.replay_buffer = pickle.loads(state["replay_buffer"])
+    model._last_obs = venv.restore(state["envs"])
+    model._last_episode_starts = state["last_episode_starts"]
+    model.action_space.np_random.bit_generator.state = state["action_space_rng"]
+    _set_rng_states(state["rng"])
+    return model, state["progress"]
+
+
+def _tracker(progress: dict, spe: int, bar):
+    """An SB3 callback that counts finished episodes, their errors and the best design met."""
     from stable_baselines3.common.callbacks import BaseCallback
-    from tqdm import tqdm
 
     class Tracker(BaseCallback):
-        """Records each finished episode's design and error, checkpoints, and stops at the budget."""
-
-        def _on_training_start(self):
-            self.bar = tqdm(total=budget, initial=state["sheets"], desc=f"{label}seed {state['trial']} sheets",
-                            disable=not progress)
-
-        def _on_training_end(self):
-            self.bar.close()
-
         def _on_step(self) -> bool:
             for done, info in zip(self.locals["dones"], self.locals["infos"]):
                 if not done:
                     continue
-                state["sheets"] += 1
+                progress["sheets"] += spe
                 err = info.get("error")
-                err = float("inf") if err is None else float(err)
-                if err < state["best_error"]:
-                    state["best_error"], state["best_design"] = err, info["design"]
-                state["history"].append({"trial": state["trial"], "generation": state["sheets"],
-                                         "best_error": state["best_error"], "mean_error": err,
-                                         "evaluations": state["sheets"], "trial_evaluations": state["sheets"]})
-                self.bar.update(1)
-                self.bar.set_postfix(best=f"{state['best_error']:.2%}")
-                self.logger.record("fibersheet/best_error", state["best_error"])
-                self.logger.record("fibersheet/episode_error", err)
-                if state["sheets"] % checkpoint_every == 0:
-                    save(self.model, state, out, model_path)
-            return state["sheets"] < budget
+                err = float("inf") if err is None or info.get("diverged") else float(err)
+                progress["rollout_errors"].append(err)
+                if err < progress["best_error"]:
+                    progress["best_error"], progress["best_design"] = err, info["design"]
+                bar.update(spe)
+                bar.set_postfix(best=f"{progress['best_error']:.2%}", refresh=False)
+            return True
 
     return Tracker()
 
 
-def save(model, state, out: Path, model_path: Path):
-    model.save(model_path.with_suffix(".partial.zip"))
-    os.replace(model_path.with_suffix(".partial.zip"), model_path)
-    tmp = out / "rl_state.json.partial"
-    tmp.write_text(json.dumps(state))
-    os.replace(tmp, out / "rl_state.json")
+def _write_json(path: Path, obj):
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
 
 
-def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face: int = 5, algo: str = "ppo",
-          spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(), device: str = "cpu",
-          num_envs: int = 8, resume: bool = False, checkpoint_every: int = 64, progress: bool = True,
-          label: str | None = None) -> dict:
-    """Train ``seeds`` policies (seed 0..seeds-1), each on ``budget`` simulated sheets; returns a best.json summary.
-
-    label: what the progress bars say is running, before the seed (default: the algorithm's name)."""
-    from envs.sb3 import SB3VecEnv
+def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face: int = 5,
+          config: RLConfig = RLConfig(), spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
+          device: str = "cpu", resume: bool = False, progress: bool = True, label: str | None = None) -> dict:
+    """Train ``seeds`` policies (seed 0..seeds-1), each on up to ``budget`` simulated sheets; returns best.json's
+    summary. target: a named target, a .npy path, or "distribution" (``envs.TargetDistribution``, the setting
+    for a designer of unseen targets). label: what the progress bars say is running (default: the algorithm)."""
     from envs.targets import TargetDistribution
 
     out = Path(out)
-    if budget < 1:
-        raise ValueError(f"budget must be at least one sheet, got {budget}")
-    if out.exists() and any(out.iterdir()) and not resume:
-        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-    cls = _algo(algo)
-    out.mkdir(parents=True, exist_ok=True)
-    # As the env picks it: the distribution's shapes are the simulator's own, scored by the literal Eq. 1.
-    drawn = isinstance(target, TargetDistribution) or (isinstance(target, str) and target == "distribution")
+    if not isinstance(budget, int) or budget < 1:
+        raise ValueError(f"budget must be at least one sheet, got {budget!r}")
+    drawn = isinstance(target, str) and target == "distribution"
+    # As the env scores them: the distribution's shapes are the simulator's own, scored by the literal Eq. 1.
     align = None if drawn else alignment_for(target)
-    meta = {"algo": algo, "target": str(target), "fibers_per_face": fibers_per_face,
+    meta = {"algo": config.algo, "target": str(target), "fibers_per_face": fibers_per_face,
             "diameter_voxels": spec.diameter_voxels, "sheet": spec.to_dict(), "budget": budget, "seeds": seeds,
-            "scoring": scoring(align)}
-    (out / "config.json").write_text(json.dumps(meta, indent=1))
-    designs, history = [], []
-    steps_per_episode = 2 * fibers_per_face
-    for seed in range(seeds):
-        model_path = out / f"model_seed{seed}.zip"
-        state_path = out / "rl_state.json"
-        state = {"trial": seed, "sheets": 0, "best_error": float("inf"), "best_design": None, "history": []}
-        # All episodes run in lockstep and end together: a divisor of the budget ends exactly on it.
-        n_envs = max(d for d in range(1, min(num_envs, budget) + 1) if budget % d == 0)
-        venv = SB3VecEnv.make(n_envs, target=target, fibers_per_face=fibers_per_face, spec=spec, relax=relax,
-                              device=device)
-        venv.seed(seed)
-        if (resume and model_path.exists() and state_path.exists()
-                and json.loads(state_path.read_text())["trial"] == seed):
-            state = json.loads(state_path.read_text())
-            model = cls.load(model_path, env=venv, device="cpu")
-        elif resume and (out / f"model_seed{seed}.done").exists():
-            done = json.loads((out / f"model_seed{seed}.done").read_text())
-            designs.append(done["design"])
-            history += done["history"]
-            continue
-        else:
-            kwargs = dict(n_steps=steps_per_episode * 2, batch_size=steps_per_episode * 2 * n_envs // 2,
-                          n_epochs=4) if algo == "ppo" else dict(learning_starts=steps_per_episode * n_envs)
-            model = cls("MultiInputPolicy", venv, seed=seed, tensorboard_log=str(out / "tb"), device="cpu",
-                        verbose=0, **kwargs)
-        remaining = max(0, budget - state["sheets"]) * steps_per_episode
-        t0 = time.perf_counter()
-        if remaining:
-            model.learn(total_timesteps=remaining + steps_per_episode * n_envs * 4,
-                        callback=_callback(out, state, budget, checkpoint_every, model_path, progress,
-                                           f"{label or algo} "),
-                        reset_num_timesteps=not resume, tb_log_name=f"{algo}_seed{seed}")
-        save(model, state, out, model_path)
-        design = {"trial": seed, "error": state["best_error"], **(state["best_design"] or {"top": [], "bottom": []}),
-                  "train_wall_s": time.perf_counter() - t0}
-        (out / f"model_seed{seed}.done").write_text(json.dumps({"design": design, "history": state["history"]}))
-        designs.append(design)
-        history += state["history"]
-    (out / "history.json").write_text(json.dumps(history))
+            "scoring": scoring(align), "rl": config.to_dict(), "relax": relax.to_dict(), "device": device}
+    if resume and (out / "config.json").exists():
+        saved = json.loads((out / "config.json").read_text())
+        diff = [k for k in ("algo", "target", "fibers_per_face", "sheet", "scoring", "relax")
+                if saved.get(k) != meta[k]]
+        diff += [f"rl.{k}" for k, v in saved.get("rl", {}).items() if k not in RESUMABLE and meta["rl"].get(k) != v]
+        if diff:
+            raise ValueError(f"{out}: --resume with different settings ({', '.join(diff)}) than the training was "
+                             "started with")
+    elif out.exists() and any(out.iterdir()):
+        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    rollout_plan(budget, fibers_per_face, config)  # a budget below one episode fails before anything is written
+    env_target = target
+    if drawn:
+        env_target = TargetDistribution(spec=spec, fibers_per_face=fibers_per_face, pool_size=config.pool_size,
+                                        relax=relax, device=device)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_json(out / "config.json", meta)
+    from .policy import one_torch_thread
+
+    designs, history, sheets = [], [], 0
+    with one_torch_thread():
+        for seed in range(seeds):
+            design, rows, done = _train_seed(out, seed, env_target, budget, fibers_per_face, config, spec, relax,
+                                             device, meta, progress, label or config.algo)
+            designs.append(design)
+            history += rows
+            sheets += done
+    _write_json(out / "history.json", history)
     best = int(np.argmin([d["error"] for d in designs]))
-    summary = {"method": algo, "best_trial": best, "best_error": designs[best]["error"],
-               "evaluations": int(sum(1 for _ in history)), "designs": designs, "align": align,
+    summary = {"method": config.algo, "best_trial": best, "best_error": designs[best]["error"],
+               "evaluations": sheets, "designs": designs, "align": align,
                "sheet": spec.to_dict()}
-    (out / "best.json").write_text(json.dumps(summary, indent=1))
+    _write_json(out / "best.json", summary)
     return summary
 
 
-def load_policy(path):
-    """(model, metadata) from a model_seed*.zip written by ``train`` (its config.json beside it)."""
-    path = Path(path)
-    if not path.exists():
-        raise PolicyError(f"{path}: no such policy file")
-    meta_path = path.parent / "config.json"
-    if not meta_path.exists():
-        raise PolicyError(f"{path}: no config.json beside it; pass a model saved by 'fibersheet train'")
-    meta = json.loads(meta_path.read_text())
-    try:
-        model = _algo(meta.get("algo", "ppo")).load(path, device="cpu")
-    except Exception as exc:  # SB3 raises many kinds on a bad zip
-        raise PolicyError(f"{path}: not a stable-baselines3 policy ({type(exc).__name__}: {exc})") from None
-    return model, meta
+def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLConfig, spec: SheetSpec,
+                relax: RelaxConfig, device: str, meta: dict, progress: bool, label: str):
+    from stable_baselines3.common.logger import configure
+    from tqdm import tqdm
+
+    from envs.sb3 import SB3VecEnv
+
+    from .amortized import ModelCard
+
+    ckpt, model_path = out / f"checkpoint_seed{seed}.pkl", out / f"model_seed{seed}.zip"
+    policy_device = _policy_device(config, device)
+    saved = pickle.loads(ckpt.read_bytes())["progress"] if ckpt.exists() else None
+    plan = rollout_plan(budget, k, config, None if saved is None else tuple(saved["shape"]))
+    venv = SB3VecEnv.make(plan["num_envs"], target=target, fibers_per_face=k, action_type=config.action,
+                          reward=config.reward, spec=spec, relax=relax, device=device)
+    if saved is not None:
+        model, state = load_checkpoint(ckpt, config, venv, policy_device)
+    else:
+        model = _new_model(config, venv, plan, k, budget, seed, policy_device)
+        state = {"trial": seed, "shape": [plan["num_envs"], plan["episodes_per_rollout"]], "sheets": 0,
+                 "rollouts": 0, "best_error": float("inf"), "best_design": None, "history": [], "evals": [],
+                 "train_s": 0.0}
+    model.set_logger(configure(str(out / "tb" / f"{config.algo}_seed{seed}_1"), ["tensorboard"]))
+    writer = ScalarWriter(out / "tb" / f"sheets_seed{seed}")
+    card = ModelCard(out, seed, target, k, config, spec, relax, device, meta, plan)
+    steps = 2 * k * plan["episodes_per_rollout"] * plan["num_envs"]
+    state["rollout_errors"] = []
+    with tqdm(total=plan["sheets"], initial=state["sheets"], desc=f"{label} seed {seed} sheets",
+              disable=not progress) as bar:
+        tracker = _tracker(state, plan["sheets_per_episode"], bar)
+        while state["rollouts"] < plan["rollouts"]:
+            t0 = time.perf_counter()
+            model.learn(total_timesteps=steps, callback=tracker, reset_num_timesteps=False,
+                        tb_log_name=f"{config.algo}_seed{seed}")
+            state["train_s"] += time.perf_counter() - t0
+            state["rollouts"] += 1
+            errors = np.array(state.pop("rollout_errors"))
+            state["rollout_errors"] = []
+            finite = errors[np.isfinite(errors)]
+            row = {"trial": seed, "generation": state["rollouts"], "evaluations": state["sheets"],
+                   "trial_evaluations": state["sheets"], "best_error": state["best_error"],
+                   "mean_error": float(finite.mean()) if len(finite) else float("inf"),
+                   "median_error": float(np.median(finite)) if len(finite) else float("inf"),
+                   "diverged": int(len(errors) - len(finite))}
+            state["history"].append(row)
+            for tag in ("mean_error", "median_error", "best_error"):
+                writer.add_scalar(f"rl/episode_{tag}" if tag != "best_error" else "rl/best_error", row[tag],
+                                  state["sheets"])
+            last = state["rollouts"] == plan["rollouts"]
+            if _crossed(state["sheets"], plan["sheets_per_rollout"], config.eval_every) or last:
+                result = card.evaluate(model)
+                state["evals"].append({**result["summary"], "sheets": state["sheets"]})
+                writer.add_scalar(f"rl/{result['summary']['what']}_error", result["summary"]["mean_error"],
+                                  state["sheets"])
+            if _crossed(state["sheets"], plan["sheets_per_rollout"], config.checkpoint_every) or last:
+                _save_all(ckpt, model_path, model, venv, state, card)
+    writer.close()
+    state.pop("rollout_errors", None)
+    design = {"trial": seed, "error": state["best_error"], **(state["best_design"] or {"top": [], "bottom": []}),
+              "train_wall_s": state["train_s"]}
+    return design, state["history"], state["sheets"]
 
 
-def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> dict:
-    """One deterministic episode of the policy for ``target``: the design, its error, and the time taken."""
-    from envs import FiberSheetEnv
+def _crossed(sheets: int, step: int, every: int) -> bool:
+    """Whether the last rollout (``step`` sheets, ending at ``sheets``) passed a multiple of ``every`` (0: never)."""
+    return bool(every) and sheets // every > (sheets - step) // every
 
-    model, meta = load_policy(policy_path)
-    # config.json's diameter_voxels decides the grid (older policies record only that); "sheet" the rest.
-    sheet = {**meta.get("sheet", {}), "diameter_voxels": meta["diameter_voxels"]}
-    env = FiberSheetEnv(target=target, fibers_per_face=meta["fibers_per_face"], spec=sheet, relax=relax,
-                        device=device)
-    if model.observation_space != env.observation_space or model.action_space != env.action_space:
-        raise PolicyError(f"{policy_path}: the policy was trained for another sheet or action space "
-                          f"({model.observation_space} vs {env.observation_space})")
-    obs, _ = env.reset(seed=0)
-    t0 = time.perf_counter()
-    for _ in range(2 * meta["fibers_per_face"] - 1):
-        action, _ = model.predict(obs, deterministic=True)
-        env.place(action)
-        obs = env.observation()
-    action, _ = model.predict(obs, deterministic=True)
-    design_s = time.perf_counter() - t0
-    obs, reward, terminated, _, info = env.step(action)
-    out = {"error": info["error"], "design": info["design"], "design_s": design_s,
-           "total_s": time.perf_counter() - t0, "converged": info["converged"], "align": env.align,
-           "sheet": env.spec_sheet.to_dict()}
-    if env.align is not None and env._shape is not None:  # a user's target: the literal Eq. 1 beside it
-        from sim.metrics import simulation_error
 
-        out["error_eq1"] = float(simulation_error(env._shape, env.target))
-    return out
+def _save_all(ckpt: Path, model_path: Path, model, venv, state: dict, card):
+    kept = {k: v for k, v in state.items() if k != "rollout_errors"}
+    save_checkpoint(ckpt, model, venv, kept)
+    tmp = model_path.with_name(model_path.stem + ".partial.zip")
+    model.save(tmp)
+    os.replace(tmp, model_path)
+    card.write(kept)

@@ -21,7 +21,8 @@ from .grid import disc_mask
 
 FACES = ("top", "bottom")
 # Keys a design may carry beside its fibers (as in best.json); anything else is a typo worth reporting.
-METADATA_KEYS = {"name", "error", "error_eq1", "trial", "fibers_on_disc", "train_wall_s", "sheet", "align"}
+METADATA_KEYS = {"name", "error", "error_eq1", "trial", "fibers_on_disc", "train_wall_s", "sheet", "align",
+                 "policy_error"}
 Fiber = tuple[int, int, int, int]
 
 

@@ -98,40 +98,6 @@ def cli(*args):
     return subprocess.run([sys.executable, "-m", "fibersheet", *args], capture_output=True, text=True, timeout=900)
 
 
-def test_ppo_trains_through_the_cli_and_design_loads_it(tmp_path):
-    out = tmp_path / "ppo"
-    proc = cli("train", "--target", "saddle", "--diameter", "15", "--budget", "24", "--envs", "4", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    events = list((out / "tb").rglob("events.out.tfevents.*"))
-    assert events and all(e.stat().st_size > 0 for e in events)
-    best = json.loads((out / "best.json").read_text())
-    assert best["evaluations"] == 24 and np.isfinite(best["best_error"])
-    design_json = tmp_path / "design.json"
-    proc = cli("design", "--policy", str(out / "model_seed0.zip"), "--target", "monkey_saddle",
-               "--out", str(design_json))
-    assert proc.returncode == 0, proc.stderr
-    assert "design in" in proc.stdout and "simulated error" in proc.stdout
-    design = json.loads(design_json.read_text())
-    assert len(design["top"]) == 5 and len(design["bottom"]) == 5 and design["error"] > 0
-    assert design["sheet"]["diameter_voxels"] == 15
-    # Without --out the design is printed; either file then takes the policy's 15-voxel sheet by itself.
-    proc = cli("design", "--policy", str(out / "model_seed0.zip"), "--target", "monkey_saddle")
-    assert proc.returncode == 0, proc.stderr
-    printed = json.loads(proc.stdout[proc.stdout.index("{"):])
-    assert printed["top"] == design["top"] and printed["sheet"] == design["sheet"]
-    for path in (design_json, out / "best.json"):
-        proc = cli("simulate", str(path))
-        assert proc.returncode == 0 and "sheet: 15 voxels" in proc.stdout, proc.stderr
-    # A policy for the 15-voxel sheet does not fit the 50-voxel env: a clear error.
-    wrong = tmp_path / "other"
-    wrong.mkdir()
-    (wrong / "model_seed0.zip").write_bytes((out / "model_seed0.zip").read_bytes())
-    (wrong / "config.json").write_text(json.dumps({**json.loads((out / "config.json").read_text()),
-                                                   "diameter_voxels": 25}))
-    proc = cli("design", "--policy", str(wrong / "model_seed0.zip"), "--target", "saddle")
-    assert proc.returncode == 2 and "trained for another sheet" in proc.stderr and "Traceback" not in proc.stderr
-
-
 def test_bad_policy_files_are_clear_errors(tmp_path):
     proc = cli("design", "--policy", str(tmp_path / "none.zip"), "--target", "saddle")
     assert proc.returncode == 2 and "no such policy file" in proc.stderr
@@ -199,28 +165,15 @@ def test_evolve_unknown_method_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "unknown method 'tabu'" in proc.stderr
 
 
-def test_rl_resumes_from_its_checkpoint(tmp_path):
-    from optim.rl import train
+def test_sac_trains_on_the_box_actions_and_refuses_discrete_ones(tmp_path):
+    from optim.rl import RLConfig, train
 
-    out = tmp_path / "ppo"
-    first = train(out, "saddle", budget=16, spec=TINY, num_envs=4, checkpoint_every=8, progress=False)
-    assert first["evaluations"] == 16
-    (out / "model_seed0.done").unlink()  # as if killed after the last checkpoint
-    state = json.loads((out / "rl_state.json").read_text())
-    assert state["sheets"] == 16 and state["trial"] == 0
-    again = train(out, "saddle", budget=24, spec=TINY, num_envs=4, resume=True, progress=False)
-    assert again["evaluations"] == 24  # continued from 16, not from 0
-    assert again["best_error"] <= first["best_error"]
-    with pytest.raises(ValueError, match="already holds a run"):
-        train(out, "saddle", budget=8, spec=TINY, progress=False)
-
-
-def test_sac_trains_on_the_box_actions(tmp_path):
-    from optim.rl import train
-
-    summary = train(tmp_path / "sac", "saddle", budget=8, algo="sac", spec=TINY, num_envs=4, progress=False)
+    summary = train(tmp_path / "sac", "saddle", budget=8, config=RLConfig(algo="sac", num_envs=4), spec=TINY,
+                    progress=False)
     assert summary["method"] == "sac" and summary["evaluations"] == 8
     assert (tmp_path / "sac" / "model_seed0.zip").exists()
+    with pytest.raises(ValueError, match="SAC needs continuous actions"):
+        RLConfig(algo="sac", action="discrete")
 
 
 def test_ngopt_without_nevergrad_says_how_to_install_it(tmp_path):

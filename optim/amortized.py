@@ -1,0 +1,293 @@
+"""Amortized design: a trained policy designs for a target in one pass, alone or as the start of a short search.
+
+- ``one_shot``: the policy's deterministic design for each of many targets, the policy run on all of them as
+  one batch and the designs simulated as one batch.
+- ``refine``: the policy's design (and samples of the policy around it) as the first generation of the
+  default optimizer (``optim.memetic``), run by ``optim.run.evolve`` with its run folder, checkpoints and resume.
+- ``held_out_report``: both on the fixed held-out set (``envs.held_out``), written to a folder.
+- ``ModelCard``: the JSON card ``train`` writes beside each policy, and the held-out error it reports.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from sim import RelaxConfig, SheetSpec, simulate
+from sim.metrics import simulation_error
+
+from .policy import PolicyError, card_path, load_policy, one_torch_thread
+
+
+def _sheet(meta: dict) -> SheetSpec:
+    # diameter_voxels decides the grid (older policies record only that); "sheet" the rest.
+    return SheetSpec.from_dict({**meta.get("sheet", {}), "diameter_voxels": meta["diameter_voxels"]})
+
+
+def policy_envs(model, meta: dict, targets, *, device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> list:
+    """One FiberSheetEnv per target (a name, a .npy path or an (n, n) array), each reset, checked against the
+    policy's spaces."""
+    from envs import FiberSheetEnv
+
+    envs = [FiberSheetEnv(target=t, fibers_per_face=meta["fibers_per_face"], action_type=meta["action"],
+                          spec=_sheet(meta), relax=relax, device=device) for t in targets]
+    if model.observation_space != envs[0].observation_space or model.action_space != envs[0].action_space:
+        raise PolicyError(f"the policy was trained for another sheet or action space ({model.observation_space}, "
+                          f"{model.action_space} vs {envs[0].observation_space}, {envs[0].action_space})")
+    for env in envs:
+        env.reset(seed=0)
+    return envs
+
+
+def _stack(envs) -> dict:
+    obs = [env.observation() for env in envs]
+    return {key: np.stack([o[key] for o in obs]) for key in obs[0]}
+
+
+def place_all(model, envs, deterministic: bool = True):
+    """Run the policy on every env at once until each design is complete (nothing is simulated: the observation
+    holds the target and the fibers, never a shape, so no policy needs the shapes on the way)."""
+    with one_torch_thread():
+        for _ in range(2 * envs[0].k):
+            actions, _ = model.predict(_stack(envs), deterministic=deterministic)
+            for env, action in zip(envs, actions):
+                env.place(action)
+
+
+def one_shot(model, meta: dict, targets, *, device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> dict:
+    """The policy's deterministic design for each target; ``{"rows": [...], "policy_s", "simulate_s"}``, a row per
+    target with its error (scored as the env scores that target), design, top heights, converged."""
+    envs = policy_envs(model, meta, targets, device=device, relax=relax)
+    t0 = time.perf_counter()
+    place_all(model, envs)
+    t1 = time.perf_counter()
+    result = simulate([env.pattern() for env in envs], spec=envs[0].spec_sheet, config=relax, device=device)
+    t2 = time.perf_counter()
+    rows = []
+    for k, env in enumerate(envs):
+        _, _, info = env.finish(result.top[k], bool(result.diverged[k]), bool(result.converged[k]))
+        row = {"error": float("inf") if info["error"] is None else info["error"], "design": info["design"],
+               "converged": info["converged"], "diverged": info["diverged"], "align": env.align,
+               "top": result.top[k]}
+        if env.align is not None and not info["diverged"]:  # a user's target: the literal Eq. 1 beside it
+            row["error_eq1"] = float(simulation_error(result.top[k], env.target))
+        rows.append(row)
+    return {"rows": rows, "policy_s": t1 - t0, "simulate_s": t2 - t1, "sheet": envs[0].spec_sheet.to_dict()}
+
+
+def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> dict:
+    """One deterministic episode of the policy for ``target``: the design, its error, and the time taken."""
+    model, meta = load_policy(policy_path)
+    shot = one_shot(model, meta, [target], device=device, relax=relax)
+    row = shot["rows"][0]
+    out = {k: row[k] for k in ("error", "design", "converged", "align") if k in row}
+    if "error_eq1" in row:
+        out["error_eq1"] = row["error_eq1"]
+    return {**out, "design_s": shot["policy_s"], "total_s": shot["policy_s"] + shot["simulate_s"],
+            "sheet": shot["sheet"]}
+
+
+def policy_designs(model, meta: dict, target, samples: int, seed: int, *, device: str = "cpu",
+                   relax: RelaxConfig = RelaxConfig()) -> np.ndarray:
+    """int64 (1 + samples, 2, k, 4): the policy's deterministic design, then ``samples`` drawn from the policy
+    (its action distribution, seeded), in the optimizers' genome encoding."""
+    import torch
+
+    envs = policy_envs(model, meta, [target] * (1 + samples), device=device, relax=relax)
+    place_all(model, envs[:1])
+    if samples:
+        with torch.random.fork_rng(devices=[]):  # seeded, and leaves the caller's random stream alone
+            torch.manual_seed(seed)
+            place_all(model, envs[1:], deterministic=False)
+    return np.array([[env._fibers["top"], env._fibers["bottom"]] for env in envs], dtype=np.int64)
+
+
+def refine_population(budget: int) -> int:
+    """Sheets per generation of a refinement: 48 (the default optimizer's) for long ones, fewer for short ones
+    so that even 100 sheets give five generations around the policy's design."""
+    return min(48, max(1, budget // 5))
+
+
+def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, device: str = "cpu",
+           relax: RelaxConfig = RelaxConfig(), resume: bool = False, progress: bool = True,
+           label: str | None = None, policy_path=None) -> dict:
+    """The policy's design as the start of the default optimizer's search of ``budget`` sheets (the policy's
+    design among them). Half of the first generation comes from the policy (its deterministic design and
+    samples around it), the other half from the optimizer's own fresh designs. Returns evolve's summary with
+    ``policy_error`` (the policy's design as simulated in the search) and ``policy_design``."""
+    from .evaluate import genome_to_pattern
+    from .memetic import Memetic, MemeticConfig, design_key
+    from .run import evolve, load_checkpoint
+
+    if not isinstance(budget, int) or budget < 1:
+        raise ValueError(f"--refine takes a number of sheets (at least 1), got {budget!r}")
+    population = refine_population(budget)
+    genomes = policy_designs(model, meta, target, max(0, population // 2 - 1), seed, device=device, relax=relax)
+    config = MemeticConfig(fibers_per_face=meta["fibers_per_face"], population=population,
+                           generations=-(-budget // population), trials=1, seed=seed)
+    run_dir = Path(run_dir)
+    summary = evolve(run_dir, target, Memetic(config, initial=genomes), _sheet(meta), relax, device, resume=resume,
+                     progress=progress, budget=budget, label=label or "refine")
+    memo = load_checkpoint(run_dir / "checkpoint.pkl").memo[0]
+    policy_error = memo.get(design_key(genomes[0], meta["diameter_voxels"]))
+    first = genome_to_pattern(genomes[0]).to_dict()
+    (run_dir / "policy.json").write_text(json.dumps({"policy": None if policy_path is None else str(policy_path),
+                                                     "policy_design": first, "policy_error": policy_error,
+                                                     "initial_designs": genomes.tolist()}, indent=1))
+    return {**summary, "policy_error": policy_error, "policy_design": first}
+
+
+def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, device: str = "cpu",
+                    relax: RelaxConfig = RelaxConfig(), resume: bool = False, progress: bool = True) -> dict:
+    """Score a policy on its held-out set (the model card's definition), one-shot and, with ``refine_sheets``,
+    refined; writes out/held_out.json, held_out.md, held_out.png, targets/NAME.npy and refine/NAME/."""
+    from envs.held_out import ALIGN, describe, held_out_set
+
+    model, meta = load_policy(policy_path)
+    held = meta.get("held_out") or describe(2, 2024)
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not resume:
+        raise ValueError(f"{out} already holds results; pass --resume to continue them or choose another --out")
+    targets = held_out_set(_sheet(meta), per_family=held["per_family"], seed=held["seed"],
+                           fibers_per_face=meta["fibers_per_face"], relax=relax, device=device)
+    (out / "targets").mkdir(parents=True, exist_ok=True)
+    paths = []
+    for t in targets:
+        paths.append(out / "targets" / f"{t.name}.npy")
+        np.save(paths[-1], t.heights)
+    shot = one_shot(model, meta, [t.heights for t in targets], device=device, relax=relax)
+    t0 = time.perf_counter()
+    one_shot(model, meta, [targets[0].heights], device=device, relax=relax)  # one design, as a user would ask
+    single_s = time.perf_counter() - t0
+    rows = []
+    for t, path, row in zip(targets, paths, shot["rows"]):
+        entry = {"name": t.name, "family": t.family, "target": str(path), "one_shot_error": row["error"],
+                 "one_shot_design": row["design"], "converged": row["converged"]}
+        if refine_sheets:
+            found = refine(out / "refine" / t.name, str(path), model, meta, budget=refine_sheets, seed=seed,
+                           device=device, relax=relax, resume=resume and (out / "refine" / t.name).exists(),
+                           progress=progress, label=f"refine {t.name}", policy_path=policy_path)
+            best = found["designs"][found["best_trial"]]
+            entry.update(refined_error=found["best_error"], refined_design={f: best[f] for f in ("top", "bottom")},
+                         refine_sheets=found["evaluations"], policy_error_in_search=found["policy_error"])
+        rows.append(entry)
+    summary = {"policy": str(policy_path), "held_out": held, "scoring": ALIGN, "refine_sheets": refine_sheets,
+               "seed": seed, "sheet": shot["sheet"], "device": device, "rows": rows,
+               "one_shot": _stats([r["one_shot_error"] for r in rows], rows),
+               "one_shot_batch_s": shot["policy_s"] + shot["simulate_s"], "one_shot_policy_s": shot["policy_s"],
+               "one_shot_single_s": single_s}
+    if refine_sheets:
+        summary["refined"] = _stats([r["refined_error"] for r in rows], rows)
+    (out / "held_out.json").write_text(json.dumps(summary, indent=1))
+    (out / "held_out.md").write_text(held_out_markdown(summary))
+    from sim.fibers import FiberPattern
+
+    from .plots import target_rows
+
+    n = meta["diameter_voxels"]
+    tops, errors = [[r["top"] for r in shot["rows"]]], [[r["one_shot_error"] for r in rows]]
+    patterns = [[FiberPattern.from_dict(r["one_shot_design"], n) for r in rows]]
+    if refine_sheets:
+        tops.append([np.load(out / "refine" / t.name / "best_heights.npz")["heights"][0] for t in targets])
+        errors.append([r["refined_error"] for r in rows])
+        patterns.append([FiberPattern.from_dict(r["refined_design"], n) for r in rows])
+    columns = ["one-shot"] + ([f"policy + {refine_sheets} sheets"] if refine_sheets else [])
+    target_rows(out / "held_out.png", [t.heights for t in targets], tops, [t.name for t in targets], columns, errors,
+                patterns)
+    return summary
+
+
+def _stats(errors, rows) -> dict:
+    errors = np.asarray(errors, float)
+    by_family = {}
+    for row, err in zip(rows, errors):
+        by_family.setdefault(row["family"], []).append(err)
+    return {"mean_error": float(errors.mean()), "median_error": float(np.median(errors)),
+            "by_family": {f: float(np.mean(v)) for f, v in by_family.items()}}
+
+
+def held_out_markdown(summary: dict) -> str:
+    refined = summary["refine_sheets"]
+    head = "| target | one-shot |" + (f" policy + {refined} sheets |" if refined else "")
+    lines = [f"# Held-out targets ({len(summary['rows'])}, scored with offset and tilt removed)", "", head,
+             "|---|---|" + ("---|" if refined else "")]
+    for r in summary["rows"]:
+        lines.append(f"| {r['name']} | {r['one_shot_error']:.2%} |"
+                     + (f" {r['refined_error']:.2%} |" if refined else ""))
+    lines.append(f"| **mean** | **{summary['one_shot']['mean_error']:.2%}** |"
+                 + (f" **{summary['refined']['mean_error']:.2%}** |" if refined else ""))
+    lines += ["", f"One-shot: {summary['one_shot_single_s']:.2f} s for one design with its simulation; "
+                  f"{summary['one_shot_batch_s']:.2f} s for all {len(summary['rows'])} as one batch."]
+    return "\n".join(lines) + "\n"
+
+
+class ModelCard:
+    """The JSON card beside a policy (model_seed{s}.card.json), and the evaluation it reports: the held-out set
+    for a policy trained on the distribution, its own target for one trained on a single target."""
+
+    def __init__(self, out: Path, seed: int, target, k: int, config, spec: SheetSpec, relax: RelaxConfig,
+                 device: str, meta: dict, plan: dict):
+        self.out, self.seed, self.target, self.k, self.config = out, seed, target, k, config
+        self.spec, self.relax, self.device, self.meta, self.plan = spec, relax, device, meta, plan
+        from envs.targets import TargetDistribution
+
+        self.drawn = isinstance(target, TargetDistribution)
+        self._targets = None
+
+    def policy_meta(self) -> dict:
+        return {"algo": self.config.algo, "policy_net": self.config.policy_net, "reward": self.config.reward,
+                "action": self.config.action, "fibers_per_face": self.k,
+                "diameter_voxels": self.spec.diameter_voxels, "sheet": self.spec.to_dict()}
+
+    def targets(self) -> list:
+        if self._targets is None:
+            if self.drawn:
+                from envs.held_out import held_out_set
+
+                self._targets = held_out_set(self.spec, per_family=self.config.held_out_per_family,
+                                             seed=self.config.held_out_seed, fibers_per_face=self.k,
+                                             relax=self.relax, device=self.device)
+            else:
+                self._targets = [self.target]
+        return self._targets
+
+    def evaluate(self, model) -> dict:
+        """One-shot errors of the current policy; {"summary": {...}, "rows": [...]}."""
+        targets = self.targets()
+        shot = one_shot(model, self.policy_meta(), [getattr(t, "heights", t) for t in targets], device=self.device,
+                        relax=self.relax)
+        errors = np.array([r["error"] for r in shot["rows"]])
+        rows = [{"name": getattr(t, "name", str(t)), "family": getattr(t, "family", "target"), "error": float(e)}
+                for t, e in zip(targets, errors)]
+        summary = {"what": "held_out" if self.drawn else "target", **_stats(errors, rows), "targets": len(rows),
+                   "one_shot_s": (shot["policy_s"] + shot["simulate_s"]) / len(rows)}
+        self.last = {"summary": summary, "rows": rows}
+        return self.last
+
+    def write(self, state: dict):
+        from envs.held_out import describe
+
+        from .run import package_version
+
+        c, last = self.config, getattr(self, "last", None)
+        card = {**self.policy_meta(), "model": f"model_seed{self.seed}.zip",
+                "status": "complete" if state["rollouts"] >= self.plan["rollouts"] else "training",
+                "target": self.meta["target"], "scoring": self.meta["scoring"],
+                "distribution": self.target.describe() if self.drawn else None,
+                "sheets_seen": {"training": state["sheets"],
+                                "distribution_pool": c.pool_size if self.drawn else 0,
+                                "evaluation": sum(e["targets"] for e in state["evals"])},
+                "training": {"seed": self.seed, "budget": self.meta["budget"], "rollouts": state["rollouts"],
+                             **{k: self.plan[k] for k in ("num_envs", "episodes_per_rollout", "sheets_per_rollout")},
+                             "settings": c.to_dict(), "wall_s": state["train_s"], "device": self.device},
+                "held_out": describe(c.held_out_per_family, c.held_out_seed) if self.drawn else None,
+                "evaluation": last, "evaluations": state["evals"], "version": package_version(),
+                "written": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        path = card_path(self.out / f"model_seed{self.seed}.zip")
+        tmp = path.with_name(path.name + ".partial")
+        tmp.write_text(json.dumps(card, indent=1))
+        tmp.replace(path)
