@@ -230,3 +230,59 @@ def test_render_shows_target_fibers_and_shape():
     after = env.render()
     assert before.ndim == 3 and before.shape[2] == 3 and before.dtype == np.uint8
     assert after.shape[1] > before.shape[1]  # a third panel with the simulated shape
+
+
+def test_vector_env_draws_from_one_shared_distribution():
+    vec = FiberSheetVectorEnv(num_envs=3, target="distribution", **SMALL)
+    assert all(env.distribution is vec.envs[0].distribution for env in vec.envs)
+
+
+def test_snapshot_restores_episodes_in_progress_exactly():
+    """What an exact training checkpoint rests on: the episodes and their random streams come back as they were."""
+    dist = TargetDistribution(spec=SheetSpec(diameter_voxels=15), pool_size=4)
+    vec = FiberSheetVectorEnv(num_envs=2, target=dist, relax=FAST, **SMALL)
+    vec.reset(seed=5)
+    actions = np.random.default_rng(1).uniform(-1, 1, (12, 2, 4)).astype(np.float32)
+    for a in actions[:4]:
+        vec.advance(a)
+    snap = pickle.loads(pickle.dumps(vec.snapshot()))
+
+    def rest():  # past the end of the first episodes, so the next targets are drawn too
+        return [vec.advance(a) for a in actions[4:]]
+
+    first = rest()
+    vec.restore(snap)
+    for (o1, r1, t1, _), (o2, r2, t2, _) in zip(first, rest()):
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(t1, t2)
+        for key in o1:
+            np.testing.assert_array_equal(o1[key], o2[key])
+    assert first[5][2].all()  # the episodes did end on the way
+
+
+def test_held_out_set_is_fixed_and_holds_kinds_never_trained_on():
+    from envs.held_out import ANALYTIC, FAMILIES, held_out_set
+    from envs.targets import FAMILIES as TRAINING_FAMILIES
+    from sim.grid import disc_mask
+    from sim.metrics import plane_basis, remove_plane
+    from sim.targets import saddle
+
+    spec = SheetSpec(diameter_voxels=15)
+    held, again = held_out_set(spec, per_family=1), held_out_set(spec, per_family=1)
+    assert [t.family for t in held] == list(FAMILIES) and [t.name for t in held][0] == "saddle-0"
+    for a, b in zip(held, again):
+        np.testing.assert_array_equal(a.heights, b.heights)
+    assert set(ANALYTIC) & set(TRAINING_FAMILIES) == set()
+    ref = saddle(spec)
+    span = np.nanmax(ref) - np.nanmin(ref)
+    inside = disc_mask(15)
+    for t in held:
+        assert np.isfinite(t.heights[inside]).all() and np.isnan(t.heights[~inside]).all()
+        if t.family in ANALYTIC:  # no plane of their own, and as deep as the training shapes
+            flat = t.heights[inside]
+            np.testing.assert_allclose(remove_plane(flat, plane_basis(15, inside)), flat, atol=1e-12)
+            assert 0.5 * span <= flat.max() - flat.min() <= span + 1e-12
+    # The held-out designs come from a pool of their own seed, not the training pool's.
+    assert held[2].params["pool_seed"] != TargetDistribution().pool_seed
+    with pytest.raises(ValueError, match="per_family"):
+        held_out_set(spec, per_family=0)

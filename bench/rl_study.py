@@ -1,0 +1,321 @@
+"""Amortized design on a GPU: train a policy on the target distribution, then measure it on the held-out set
+against the default optimizer (memetic) run from scratch.
+
+    python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --deadline-s 560   # about 8 minutes, one H100
+    python bench/rl_study.py --smoke --out DIR                                          # tiny, a CPU in minutes
+
+DIR gets at most 8 flat files, each written as soon as its part is done (held_out.json after every target):
+info.json, rank.json, ablation.json, main.json, held_out.json, main_curve.png, tb.tgz (the TensorBoard logs
+and model cards of every training run, packed once training is over) and table.md. The run folders
+(checkpoints, policies, the searches' folders) go to --work (default DIR/work), which may be left behind.
+With --deadline-s the held-out part starts no target past that many seconds from the start, and the table
+covers the targets done; the targets are taken one of each family at a time, so a cut keeps every family.
+
+Parts:
+
+1. ``rank``: the same random designs on the study's sheet (25 voxels) and on the paper's (50), their errors
+   against each sheet's saddle and monkey saddle, and the Spearman correlation of the two sheets' errors:
+   whether the small sheet ranks designs as the paper's does.
+2. ``ablation``: PPO with the CNN policy for reward final/delta x action box/discrete, ``--ablation-sheets``
+   each; every policy's one-shot error on a validation set drawn from the training distribution (never the
+   held-out set, which only measures). The best is kept.
+3. ``main``: the kept policy trained on to ``--sheets`` (the same run resumed with the larger budget), its
+   held-out error every ``--eval-every`` sheets; TensorBoard in DIR/ablation/<kept>/tb, episode error and
+   held-out error against sheets simulated also drawn to DIR/main_curve.png.
+4. ``held_out``: on every held-out target, the one-shot policy (error; time per design with its simulation,
+   one target alone), the policy plus ``--refine`` sheets of the memetic search, and the memetic search
+   from scratch at ``--refine`` sheets (the same settings, no policy) and at ``--search`` sheets (the
+   default of ``fibersheet evolve``: generations of 48).
+
+The last lines printed are the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from envs.held_out import held_out_set  # noqa: E402
+from envs.targets import TargetDistribution, random_designs  # noqa: E402
+from optim.amortized import one_shot, refine, refine_population  # noqa: E402
+from optim.memetic import Memetic, MemeticConfig  # noqa: E402
+from optim.policy import load_policy  # noqa: E402
+from optim.rl import RLConfig, train  # noqa: E402
+from optim.run import evolve  # noqa: E402
+from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
+from sim.fibers import FiberPattern  # noqa: E402
+from sim.metrics import simulation_error  # noqa: E402
+from sim.targets import monkey_saddle, saddle  # noqa: E402
+
+K = 5  # fibers per face, as the distribution's designs have
+
+
+def device_name(device: str) -> str:
+    if device.startswith("cuda"):
+        import warp as wp
+
+        first = device.split(",")[0]
+        return wp.get_device("cuda:0" if first in ("cuda", "cuda:all") else first).name
+    return f"CPU: {platform.processor() or platform.machine()}"
+
+
+def write(out: Path, name: str, obj):
+    (out / f"{name}.json").write_text(json.dumps(obj, indent=1))
+
+
+def rank_check(args, spec: SheetSpec, big: SheetSpec) -> dict:
+    """Errors of the same designs on the two sheets (endpoints scaled from the big grid), their rank agreement."""
+    from scipy.stats import spearmanr
+
+    n, m = spec.diameter_voxels, big.diameter_voxels
+    designs = random_designs(np.random.default_rng(31337), args.rank_designs, K, m)
+    small = [FiberPattern(*(tuple(tuple(int(round(v * (n - 1) / (m - 1))) for v in f) for f in face)
+                            for face in (d.top, d.bottom))) for d in designs]
+    t0 = time.perf_counter()
+    runs = {m: simulate(designs, spec=big, device=args.device), n: simulate(small, spec=spec, device=args.device)}
+    out = {"designs": len(designs), "diameters": [n, m], "sim_s": time.perf_counter() - t0}
+    ok = np.all([r.converged & ~r.diverged for r in runs.values()], axis=0)
+    for name, make in (("saddle", saddle), ("monkey_saddle", monkey_saddle)):
+        errors = {d: simulation_error(runs[d].top[ok], make(s, device=args.device))
+                  for d, s in ((m, big), (n, spec))}
+        rho = spearmanr(errors[n], errors[m]).statistic
+        best = max(1, len(errors[m]) // 10)
+        overlap = len(set(np.argsort(errors[n])[:best]) & set(np.argsort(errors[m])[:best])) / best
+        out[name] = {"spearman": float(rho), "top_decile_overlap": overlap, "settled_on_both": int(ok.sum()),
+                     f"errors_{n}": errors[n].tolist(), f"errors_{m}": errors[m].tolist()}
+    return out
+
+
+def ablation(args, spec: SheetSpec, folder: Path) -> dict:
+    """Each reward x action at the same sheet budget; selection on a validation draw of the training families."""
+    dist = TargetDistribution(spec=spec, fibers_per_face=K, pool_size=args.pool_size, device=args.device)
+    validation = dist.held_out(args.validation, seed=99)
+    rows = {}
+    for reward in ("final", "delta"):
+        for action in ("box", "discrete"):
+            name = f"{reward}-{action}"
+            # delta simulates every fiber: ten times the sheets an episode, so fewer envs keep several updates
+            envs = args.envs if reward == "final" else max(1, args.envs // 8)
+            config = RLConfig(reward=reward, action=action, num_envs=envs, episodes_per_rollout=1,
+                              pool_size=args.pool_size, checkpoint_every=args.checkpoint_every,
+                              eval_every=args.eval_every, held_out_per_family=args.per_family)
+            t0 = time.perf_counter()
+            train(folder / name, "distribution", budget=args.ablation_sheets, config=config, spec=spec,
+                  device=args.device, resume=(folder / name).exists(), progress=not args.quiet, label=name)
+            model, meta = load_policy(folder / name / "model_seed0.zip")
+            shot = one_shot(model, meta, validation, device=args.device)
+            errors = [r["error"] for r in shot["rows"]]
+            card = json.loads((folder / name / "model_seed0.card.json").read_text())
+            rows[name] = {"config": config.to_dict(), "wall_s": time.perf_counter() - t0,
+                          "sheets": card["sheets_seen"]["training"], "validation_error": float(np.mean(errors)),
+                          "held_out_error": card["evaluation"]["summary"]["mean_error"]}
+            print(f"{name}: validation one-shot {rows[name]['validation_error']:.2%} after {rows[name]['sheets']} "
+                  f"sheets in {rows[name]['wall_s']:.0f} s", flush=True)
+    best = min(rows, key=lambda r: rows[r]["validation_error"])
+    return {"rows": rows, "kept": best, "validation_targets": args.validation}
+
+
+def pack_logs(folder: Path, path: Path):
+    """Every training run's TensorBoard logs, model cards, configs and histories in one archive."""
+    import tarfile
+
+    with tarfile.open(path, "w:gz") as tar:
+        for run in sorted(p for p in folder.iterdir() if p.is_dir()):
+            for item in [run / "tb", *run.glob("*.card.json"), run / "config.json", run / "history.json"]:
+                if item.exists():
+                    tar.add(item, arcname=f"{run.name}/{item.name}")
+
+
+def curve(folder: Path, path: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    history = json.loads((folder / "history.json").read_text())
+    card = json.loads((folder / "model_seed0.card.json").read_text())
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ax.plot([r["evaluations"] for r in history], [100 * r["mean_error"] for r in history], label="episode error "
+            "(mean of a rollout: the training distribution, the stochastic policy, the literal Eq. 1)")
+    evals = card["evaluations"]
+    ax.plot([e["sheets"] for e in evals], [100 * e["mean_error"] for e in evals], "o-",
+            label="held-out error (one-shot, deterministic, offset and tilt removed)")
+    ax.set_xlabel("simulated sheets")
+    ax.set_ylabel("error (%)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, study: dict, started: float):
+    model, meta = load_policy(policy)
+    targets = held_out_set(spec, per_family=args.per_family, fibers_per_face=K, device=args.device)
+    # One of each family at a time (saddle-0, monkey_saddle-0, ..., saddle-1, ...): a cut keeps every family.
+    targets = sorted(targets, key=lambda t: int(t.name.rsplit("-", 1)[1]))
+    folder = work / "held_out"
+    (folder / "targets").mkdir(parents=True, exist_ok=True)
+    paths = []
+    for t in targets:
+        paths.append(str(folder / "targets" / f"{t.name}.npy"))
+        np.save(paths[-1], t.heights)
+    t0 = time.perf_counter()
+    shot = one_shot(model, meta, [t.heights for t in targets], device=args.device)
+    batch_s = time.perf_counter() - t0
+    singles = []
+    for t in targets[:3]:  # one design at a time, as a user asks for it (warm: the batch compiled everything)
+        t1 = time.perf_counter()
+        one_shot(model, meta, [t.heights], device=args.device)
+        singles.append(time.perf_counter() - t1)
+    study.update(one_shot_batch_s=batch_s, one_shot_single_s=singles, rows=[])
+    population = refine_population(args.refine)
+    for t, path, row in zip(targets, paths, shot["rows"]):
+        if args.deadline_s and time.perf_counter() - started > args.deadline_s:
+            study["cut"] = f"stopped at the deadline ({args.deadline_s} s) after {len(study['rows'])} targets"
+            break
+        entry = {"name": t.name, "family": t.family, "one_shot": row["error"]}
+        t1 = time.perf_counter()
+        found = refine(folder / "refine" / t.name, path, model, meta, budget=args.refine, device=args.device,
+                       resume=(folder / "refine" / t.name).exists(), progress=False)
+        entry.update(refined=found["best_error"], refined_s=time.perf_counter() - t1,
+                     policy_in_search=found["policy_error"])
+        for label, budget, pop in (("scratch_short", args.refine, population), ("scratch", args.search, 48)):
+            # scratch_short: the refinement's own settings without the policy; scratch: evolve's default
+            t1 = time.perf_counter()
+            method = Memetic(MemeticConfig(fibers_per_face=K, population=pop, generations=-(-budget // pop),
+                                           trials=1, seed=0))
+            run = folder / label / t.name
+            found = evolve(run, path, method, spec, device=args.device, resume=run.exists(), progress=False,
+                           budget=budget)
+            entry.update({label: found["best_error"], f"{label}_s": time.perf_counter() - t1,
+                          f"{label}_sheets": found["evaluations"]})
+            if label == "scratch":  # the default search stopped at about --refine sheets: its first generations
+                history = json.loads((run / "history.json").read_text())
+                early = [r for r in history if r["evaluations"] <= args.refine]
+                entry["scratch_prefix"] = min(r["best_error"] for r in early) if early else None
+                entry["scratch_prefix_sheets"] = max(r["evaluations"] for r in early) if early else 0
+        study["rows"].append(entry)
+        write(out, "held_out", study)
+        print(f"{t.name}: one-shot {entry['one_shot']:.2%}, +{args.refine} {entry['refined']:.2%}, memetic "
+              f"{args.refine} {entry['scratch_short']:.2%}, memetic {args.search} {entry['scratch']:.2%}", flush=True)
+
+
+def table(study: dict, args) -> str:
+    rows = study["rows"]
+    unseen = [r for r in rows if r["family"] in ("cylinder", "twist", "two_saddles")]
+
+    def stat(key, among=rows, how=np.mean):
+        values = [r[key] for r in among if r.get(key) is not None]
+        return float(how(values)) if values else float("nan")
+
+    single = float(np.median(study["one_shot_single_s"]))
+    prefix = rows[0].get("scratch_prefix_sheets", 0)
+    cut = f"; {study['cut']}" if "cut" in study else ""
+    lines = [f"held-out targets: {len(rows)} ({len(unseen)} of kinds never in training), "
+             f"{study['diameter']}-voxel sheet, {study['device_name']}{cut}", "",
+             "| method | sheets per target | mean error | median | unseen kinds | time per design |",
+             "|---|---|---|---|---|---|"]
+    for label, key, sheets, seconds in (
+            ("policy, one-shot", "one_shot", 1, f"{single:.2f} s"),
+            (f"policy + {args.refine} sheets of memetic", "refined", args.refine, f"{stat('refined_s'):.1f} s"),
+            (f"memetic from scratch, {args.refine} sheets (the refinement's settings)", "scratch_short", args.refine,
+             f"{stat('scratch_short_s'):.1f} s"),
+            *([(f"memetic from scratch, its first {prefix} sheets (evolve's settings)", "scratch_prefix", prefix,
+                "-")] if prefix else []),
+            (f"memetic from scratch, {args.search} sheets (evolve's settings)", "scratch", args.search,
+             f"{stat('scratch_s'):.1f} s")):
+        lines.append(f"| {label} | {sheets} | {stat(key):.2%} | {stat(key, how=np.median):.2%} | "
+                     f"{stat(key, unseen):.2%} | {seconds} |")
+    ratio = stat("one_shot") / stat("scratch")
+    refined, scratch = stat("refined"), stat("scratch")
+    lines += ["", f"goals: one-shot within 1.5x of memetic at {args.search}: {ratio:.2f}x "
+                  f"({'met' if ratio <= 1.5 else 'not met'}); policy + {args.refine} at least as good: "
+                  f"{refined:.2%} vs {scratch:.2%} ({'met' if refined <= scratch else 'not met'}); one-shot under "
+                  f"1 s: {single:.2f} s ({'met' if single < 1 else 'not met'})"]
+    return "\n".join(lines)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--diameter", type=int, default=25, help="the study's sheet (default 25)")
+    ap.add_argument("--reference-diameter", type=int, default=50, help="the sheet it is ranked against (50)")
+    ap.add_argument("--rank-designs", type=int, default=256)
+    ap.add_argument("--envs", type=int, default=512, help="episodes side by side (final reward; delta: an 8th)")
+    ap.add_argument("--pool-size", type=int, default=512)
+    ap.add_argument("--ablation-sheets", type=int, default=10_000)
+    ap.add_argument("--sheets", type=int, default=100_000, help="the kept policy's training, in all")
+    ap.add_argument("--eval-every", type=int, default=5_000)
+    ap.add_argument("--checkpoint-every", type=int, default=10_000)
+    ap.add_argument("--validation", type=int, default=24)
+    ap.add_argument("--per-family", type=int, default=2, help="held-out targets per family (6 families)")
+    ap.add_argument("--refine", type=int, default=100)
+    ap.add_argument("--search", type=int, default=2400)
+    ap.add_argument("--work", type=Path, help="run folders (default OUT/work)")
+    ap.add_argument("--deadline-s", type=float, default=0, help="start no held-out target after this many seconds")
+    ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    ap.add_argument("--smoke", action="store_true", help="everything tiny: 15- against 25-voxel sheets, tens of sheets")
+    args = ap.parse_args()
+    if args.smoke:
+        for key, value in dict(diameter=15, reference_diameter=25, rank_designs=6, envs=8, pool_size=8,
+                               ablation_sheets=16, sheets=24, eval_every=8, checkpoint_every=8, validation=3,
+                               per_family=1, refine=10, search=48).items():
+            setattr(args, key, value)
+    args.out.mkdir(parents=True, exist_ok=True)
+    args.work = args.work or args.out / "work"
+    args.work.mkdir(parents=True, exist_ok=True)
+    spec, big = SheetSpec(diameter_voxels=args.diameter), SheetSpec(diameter_voxels=args.reference_diameter)
+    info = {"device": args.device, "device_name": device_name(args.device), "diameter": args.diameter,
+            "args": {k: str(v) for k, v in vars(args).items()}, "relax": RelaxConfig().to_dict()}
+    write(args.out, "info", info)
+    print(f"rl_study on {info['device_name']}: {args.diameter}-voxel sheet, {args.ablation_sheets} sheets x 4 "
+          f"configurations, kept one to {args.sheets}, {6 * args.per_family} held-out targets", flush=True)
+    started = time.perf_counter()
+    parts = {}
+    if not (args.out / "rank.json").exists():
+        write(args.out, "rank", rank_check(args, spec, big))
+    parts["rank"] = json.loads((args.out / "rank.json").read_text())
+    t0 = time.perf_counter()
+    if not (args.out / "ablation.json").exists():
+        found = ablation(args, spec, args.work / "ablation")
+        write(args.out, "ablation", {**found, "wall_s": time.perf_counter() - t0})
+    parts["ablation"] = json.loads((args.out / "ablation.json").read_text())
+    kept = parts["ablation"]["kept"]
+    folder = args.work / "ablation" / kept
+    t0 = time.perf_counter()
+    if not (args.out / "main.json").exists():
+        config = RLConfig(**parts["ablation"]["rows"][kept]["config"])
+        train(folder, "distribution", budget=args.sheets, config=config, spec=spec, device=args.device, resume=True,
+              progress=not args.quiet, label=f"{kept} to {args.sheets}")
+        card = json.loads((folder / "model_seed0.card.json").read_text())
+        write(args.out, "main", {"kept": kept, "folder": str(folder), "wall_s": time.perf_counter() - t0,
+                                 "sheets": card["sheets_seen"], "evaluations": card["evaluations"],
+                                 "held_out": card["evaluation"]["summary"]})
+        curve(folder, args.out / "main_curve.png")
+        pack_logs(args.work / "ablation", args.out / "tb.tgz")
+    study = {"device_name": info["device_name"], "diameter": args.diameter, "policy": kept}
+    held_out_part(args, spec, folder / "model_seed0.zip", args.out, args.work, study, started)
+    study["wall_s"] = time.perf_counter() - started
+    write(args.out, "held_out", study)
+    r = parts["rank"]
+    print(f"rank check ({r['designs']} designs, {r['diameters'][0]} vs {r['diameters'][1]} voxels): Spearman "
+          f"saddle {r['saddle']['spearman']:.2f}, monkey saddle {r['monkey_saddle']['spearman']:.2f}")
+    print("ablation (validation one-shot error): " + ", ".join(
+        f"{k} {v['validation_error']:.2%}" for k, v in parts["ablation"]["rows"].items()) + f"; kept {kept}")
+    text = table(study, args)
+    (args.out / "table.md").write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
