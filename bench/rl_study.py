@@ -1,15 +1,17 @@
 """Amortized design on a GPU: train a policy on the target distribution, then measure it on the held-out set
 against the default optimizer (memetic) run from scratch.
 
-    python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --deadline-s 560   # about 8 minutes, one H100
+    python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --deadline-s 540   # about 8 minutes, one H100
     python bench/rl_study.py --smoke --out DIR                                          # tiny, a CPU in minutes
 
 DIR gets at most 8 flat files, each written as soon as its part is done (held_out.json after every target):
 info.json, rank.json, ablation.json, main.json, held_out.json, main_curve.png, tb.tgz (the TensorBoard logs
 and model cards of every training run, packed once training is over) and table.md. The run folders
 (checkpoints, policies, the searches' folders) go to --work (default DIR/work), which may be left behind.
-With --deadline-s the held-out part starts no target past that many seconds from the start, and the table
-covers the targets done; the targets are taken one of each family at a time, so a cut keeps every family.
+With --deadline-s the kept policy trains on only as far as leaves --held-out-allowance-s (120) before that
+many seconds from the start (at the rate its ablation run had; main.json says if it was cut), the held-out part
+starts no target past it, and the table covers the targets done; the targets are taken one of each family at
+a time, so a cut keeps every family.
 
 Parts:
 
@@ -211,6 +213,8 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
 
 def table(study: dict, args) -> str:
     rows = study["rows"]
+    if not rows:
+        return f"no held-out target was done: {study.get('cut', 'none ran')}"
     unseen = [r for r in rows if r["family"] in ("cylinder", "twist", "two_saddles")]
 
     def stat(key, among=rows, how=np.mean):
@@ -262,7 +266,10 @@ def main():
     ap.add_argument("--refine", type=int, default=100)
     ap.add_argument("--search", type=int, default=2400)
     ap.add_argument("--work", type=Path, help="run folders (default OUT/work)")
-    ap.add_argument("--deadline-s", type=float, default=0, help="start no held-out target after this many seconds")
+    ap.add_argument("--deadline-s", type=float, default=0,
+                    help="start no held-out target after this many seconds, and train the kept policy on only as far "
+                         "as leaves --held-out-allowance-s before it")
+    ap.add_argument("--held-out-allowance-s", type=float, default=120)
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--smoke", action="store_true", help="everything tiny: 15- against 25-voxel sheets, tens of sheets")
     args = ap.parse_args()
@@ -295,12 +302,22 @@ def main():
     t0 = time.perf_counter()
     if not (args.out / "main.json").exists():
         config = RLConfig(**parts["ablation"]["rows"][kept]["config"])
-        train(folder, "distribution", budget=args.sheets, config=config, spec=spec, device=args.device, resume=True,
-              progress=not args.quiet, label=f"{kept} to {args.sheets}")
+        sheets, note = args.sheets, None
+        if args.deadline_s:  # what the kept configuration's ablation run took says how far the time left goes
+            rate = parts["ablation"]["rows"][kept]["sheets"] / parts["ablation"]["rows"][kept]["wall_s"]
+            left = args.deadline_s - (time.perf_counter() - started) - args.held_out_allowance_s
+            affordable = parts["ablation"]["rows"][kept]["sheets"] + int(max(0.0, left) * rate)
+            if affordable < sheets:
+                note = (f"--sheets {args.sheets} cut to {affordable} to leave {args.held_out_allowance_s:.0f} s for "
+                        "the held-out part before the deadline")
+                sheets = affordable
+                print(f"warning: {note}", flush=True)
+        train(folder, "distribution", budget=sheets, config=config, spec=spec, device=args.device, resume=True,
+              progress=not args.quiet, label=f"{kept} to {sheets}")
         card = json.loads((folder / "model_seed0.card.json").read_text())
         write(args.out, "main", {"kept": kept, "folder": str(folder), "wall_s": time.perf_counter() - t0,
                                  "sheets": card["sheets_seen"], "evaluations": card["evaluations"],
-                                 "held_out": card["evaluation"]["summary"]})
+                                 "held_out": card["evaluation"]["summary"], "cut": note})
         curve(folder, args.out / "main_curve.png")
         pack_logs(args.work / "ablation", args.out / "tb.tgz")
     study = {"device_name": info["device_name"], "diameter": args.diameter, "policy": kept}

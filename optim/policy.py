@@ -1,11 +1,11 @@
 """The policy network for FiberSheet-v0: a small CNN over the observation's grids, and loading a trained policy.
 
 The observation holds three n x n grids (the target, the top fibers, the bottom fibers), flattened, and the
-count of fibers still to place. A flat MLP over 3 n^2 inputs (7,500 on the paper's sheet) learns nothing
-of their neighbourhoods; ``GridCNN`` stacks them as channels of one image instead. Three constant channels
-join them, x, y and the disc: a fiber is an action in absolute grid coordinates, and convolutions alone
-cannot tell where on the sheet they are looking. The remaining-fibers count (one-hot, as stable-baselines3
-hands a Discrete space over) joins after the convolutions.
+count of fibers still to place. A flat MLP takes each of the 3 n^2 inputs (7,500 on the paper's sheet) on
+its own, blind to which voxels are neighbours; ``GridCNN`` stacks the grids as channels of one image. Three
+constant channels join them, x, y and the disc: a fiber is an action in absolute grid coordinates, and
+convolutions alone cannot tell where on the sheet they are looking. The remaining-fibers count (one-hot, as
+stable-baselines3 hands a Discrete space over) joins after the convolutions.
 
 Needs the ``rl`` extra (stable-baselines3 and torch).
 """
