@@ -1,7 +1,7 @@
 """Amortized design on a GPU: train a policy on the target distribution, then measure it on the held-out set
 against the default optimizer (memetic) run from scratch.
 
-    python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --deadline-s 540   # about 8 minutes, one H100
+    python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --deadline-s 540   # 5-9 minutes, one H100
     python bench/rl_study.py --smoke --out DIR                                          # tiny, a CPU in minutes
 
 DIR gets at most 8 flat files, each written as soon as its part is done (held_out.json after every target):
