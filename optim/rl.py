@@ -263,7 +263,8 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
         if diff:
             raise ValueError(f"{out}: --resume with different settings ({', '.join(diff)}) than the training was "
                              "started with")
-    elif out.exists() and any(out.iterdir()):
+    elif not resume and out.exists() and any(out.iterdir()):
+        # (With resume and no config.json yet, the folder holds only what a comparison's cell wrote first.)
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     rollout_plan(budget, fibers_per_face, config)  # a budget below one episode fails before anything is written
     env_target = target
