@@ -1,4 +1,8 @@
-"""``fibersheet capture``: two captures and a design in, marker heights and the transfer error (Eq. 2) out."""
+"""``fibersheet capture``: two captures and a design in, marker heights and the transfer error (Eq. 2) out.
+
+The folder it writes is self-contained, so ``fibersheet calibrate`` can read it alone: ``design.json`` is
+the design measured with its sheet, ``markers.json`` each marker's pixels, points and ``height_m``.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ from sim.grid import marker_centres_m  # noqa: E402
 from sim.metrics import marker_heights, transfer_error  # noqa: E402
 
 from .capture import Capture, capture_live, check_capture_file, load_capture  # noqa: E402
+from .captured import MARKERS_FILE, write_design  # noqa: E402
 from .markers import find_markers  # noqa: E402
 from .register import MarkerHeights, measure_heights, remove_tilt  # noqa: E402
 
@@ -70,7 +75,8 @@ def run_capture(out: Path, design_path: Path, baseline=None, inflated=None, live
                 "inflated_pixel": real.inflated_pixel[j].tolist(), "baseline_point_m": real.baseline_point[j].tolist(),
                 "inflated_point_m": real.inflated_point[j].tolist(), "height_m": float(real.heights_m[j])}
                for j in range(len(real.heights_m))]
-    (out / "markers.json").write_text(json.dumps({"markers": markers, "plane_normal": real.plane.normal.tolist(),
+    write_design(out, designs[trial], spec, source=f"{Path(design_path).name} design {trial}")
+    (out / MARKERS_FILE).write_text(json.dumps({"markers": markers, "plane_normal": real.plane.normal.tolist(),
                                                   "fit_rms_m": real.baseline_fit.rms_m}, indent=1))
     (out / "transfer.json").write_text(json.dumps(report, indent=1))
     plot_markers(out / "markers.png", infl, real.inflated_pixel)
