@@ -182,7 +182,74 @@ def cmd_capture(args) -> int:
         return 2
     print(f"transfer error {report['transfer_error']:.2%} (without removing the resting tilt: "
           f"{report['transfer_error_raw']:.2%})")
-    print(f"results in {args.out}/ (markers.json, transfer.json, markers.png, heights.png)")
+    print(f"results in {args.out}/ (design.json, markers.json, transfer.json, markers.png, heights.png)")
+    return 0
+
+
+def sheets_estimate(sheets: int, n: int, device: str) -> str:
+    """About how long ``sheets`` n-voxel sheets take on ``device``, as evolve's estimate reckons."""
+    from optim.run import cpu_seconds, gpu_seconds, human_duration
+    from sim.devices import resolve_devices, usable_cores
+
+    devices = resolve_devices(device)
+    if devices[0].startswith("cuda"):
+        return f"typically {human_duration(gpu_seconds(sheets, n, len(devices)))} on {len(devices)} GPU(s)"
+    cores = usable_cores()
+    line = f"typically {human_duration(cpu_seconds(sheets, n, cores))} on the CPU ({cores} cores)"
+    if cpu_seconds(sheets, n, cores) > 1800:
+        line += f"; a CUDA GPU takes {human_duration(gpu_seconds(sheets, n))} (--device cuda)"
+    return line
+
+
+def _value(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def cmd_calibrate(args) -> int:
+    from hardware.calibrate import CalibrationConfig, calibrate, planned_sheets
+    from hardware.captured import read_capture_dir
+    from hardware.sheet_params import parse_bounds, parse_fit
+
+    fit, bounds = parse_fit(args.fit), parse_bounds(args.bounds)
+    both = sorted({str(p.resolve()) for p in args.captures} & {str(p.resolve()) for p in args.holdout or []})
+    if both:
+        raise ValueError(f"{', '.join(both)}: both fitted and held out; a held-out capture checks the fit only if "
+                         "the fit never saw it")
+    captures = [read_capture_dir(p) for p in args.captures]
+    holdout = [read_capture_dir(p) for p in args.holdout or []]
+    config = CalibrationConfig(population=args.population, generations=args.generations, seed=args.seed)
+    device = _device(args.device)
+    n = captures[0].sheet.diameter_voxels
+    sheets = planned_sheets(config, len(fit), len(captures), len(holdout))
+    print(f"fitting {', '.join(fit)} to {len(captures)} capture(s), {len(holdout)} held out: about {sheets:,} "
+          f"{n}-voxel sheets to simulate, {sheets_estimate(sheets, n, device)}")
+    summary = calibrate(args.out, captures, holdout, fit, bounds, args.spec, config, relax_config(args.max_steps),
+                        device, resume=args.resume)
+    print(f"fitted values (1 sigma: {summary['uncertainty'].split(': ', 1)[1]}):")
+    for name, p in summary["fitted"].items():
+        span = f"start {_value(p['start'])}, bounds {_value(p['bounds'][0])}..{_value(p['bounds'][1])}"
+        if p["identifiable"]:
+            print(f"  {name:<20} {_value(p['value'])} ± {p['uncertainty']:.2g} ({p['relative_uncertainty']:.1%})"
+                  f"   {span}")
+        else:
+            print(f"  {name:<20} not identifiable: {p['reason']}; spec.json keeps {_value(p['in_spec'])}   {span}")
+    for c in summary["determined_combinations"]:
+        print(f"  {c['combination']} = {_value(c['value'])} ± {c['uncertainty']:.2g} ({c['relative_uncertainty']:.1%})")
+    errors = summary["transfer_error"]
+
+    def pair(e):
+        return " -> ".join("did not settle" if v is None else f"{v:.2%}" for v in (e["before"], e["after"]))
+
+    line = f"transfer error, mean over the fitted captures: {pair(errors['fitted'])}"
+    if errors["held_out"]:
+        line += f"; held out: {pair(errors['held_out'])}"
+    print(line)
+    for c in summary["captures"]:
+        print(f"  {c['folder']} ({c['role']}): "
+              f"{pair({'before': c['transfer_error_before'], 'after': c['transfer_error_after']})}")
+    print(f"{summary['sheets_simulated']:,} sheets simulated")
+    print(f"results in {args.out}/ (spec.json, calibration.json, heights_*.png, errors.png, search.png); the "
+          f"calibrated sheet goes to simulate, evolve, compare and train with --spec {args.out / 'spec.json'}")
     return 0
 
 
@@ -316,8 +383,29 @@ def build_parser() -> argparse.ArgumentParser:
     add_sheet_options(c, 50)
     c.add_argument("--device", default="cpu", help="where to simulate the design: " + DEVICE_HELP)
     c.add_argument("--out", type=Path, required=True,
-                   help="folder for markers.json, transfer.json, markers.png and heights.png")
+                   help="folder for design.json, markers.json, transfer.json, markers.png and heights.png")
     c.set_defaults(func=cmd_capture)
+
+    cb = sub.add_parser("calibrate", help="fit the sheet's numbers (growth, moduli) to captured sheets")
+    cb.add_argument("captures", type=Path, nargs="+", metavar="CAPTURE_DIR",
+                    help="folders written by fibersheet capture (design.json and markers.json), fitted together")
+    cb.add_argument("--fit", required=True,
+                    help="comma-separated SheetSpec fields to fit, e.g. active_growth,fiber_modulus_pa")
+    cb.add_argument("--holdout", type=Path, nargs="+", metavar="CAPTURE_DIR",
+                    help="capture folders only scored, before and after, to check the fit")
+    cb.add_argument("--bounds", help="NAME=LOW:HIGH,... in the field's units (default: a factor of 10 either way "
+                                     "for moduli and density, 1.5 for the voxel size, half to twice the growth)")
+    cb.add_argument("--spec", type=Path, help="the sheet to start from (default: the one the captures' designs "
+                                              "were made for); fields it leaves out are theirs")
+    cb.add_argument("--population", type=int, default=12, help="CMA-ES candidates a generation (default 12)")
+    cb.add_argument("--generations", type=int, default=15, help="CMA-ES generations (default 15)")
+    cb.add_argument("--seed", type=int, default=0, help="seed of the search and the bootstrap (default 0)")
+    cb.add_argument("--device", default="cpu", help=DEVICE_HELP)
+    cb.add_argument("--max-steps", type=int, default=30_000, help="simulator step cap per sheet")
+    cb.add_argument("--out", type=Path, required=True,
+                    help="run folder: spec.json (the calibrated sheet), calibration.json, plots, checkpoint")
+    cb.add_argument("--resume", action="store_true", help="continue the calibration in --out from its checkpoint")
+    cb.set_defaults(func=cmd_calibrate)
 
     t = sub.add_parser("template", help="a printable 1:1 SVG template of a design's fibers")
     t.add_argument("design", type=Path, help="DESIGN.json: a pattern, a list of them, or a run's best.json")

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
+from sim import FiberPattern, hand_saddle
 from sim.grid import marker_centres_m
 
 from .capture import Capture, Intrinsics, load_sdk
@@ -127,3 +128,34 @@ def record(path, frames: list[Capture]) -> Path:
         sensor.close()
     del recorder  # closing the recorder finishes the file
     return path
+
+
+
+def measured_markers(true_heights_m: np.ndarray, diameter_voxels: int, voxel_size_m: float, *,
+                     noise_m: float = 0.0001, tilt_deg: float = 1.0, rng=None) -> np.ndarray:
+    """Marker heights (20,), metres, as a capture reports them for a sheet whose true marker heights are
+    ``true_heights_m``: Gaussian noise of ``noise_m`` per marker (this module's D415 frames give about
+    0.1 mm RMS after capture's averaging) and the sheet's resting pose on the table (an offset, and a tilt
+    of ``tilt_deg`` in a random direction), which the transfer error removes."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    xy = marker_centres_m(diameter_voxels, voxel_size_m)
+    direction = rng.uniform(0, 2 * np.pi)
+    slope = np.tan(np.deg2rad(tilt_deg))
+    pose = rng.normal(scale=0.001) + slope * (np.cos(direction) * xy[:, 0] + np.sin(direction) * xy[:, 1])
+    return np.asarray(true_heights_m, float) + pose + rng.normal(scale=noise_m, size=len(xy))
+
+
+def calibration_designs(n: int = 25) -> dict[str, FiberPattern]:
+    """Designs for synthetic calibrations, drawn on a 25 grid and scaled to n: three whose heights answer the
+    growth and the fiber stiffness differently (the hand saddle's barely tell the two apart, six stripes on
+    the top face in the opposite sense, stripes crossed between the faces otherwise) and an asymmetric one
+    to hold out."""
+    def scale(*fibers):
+        return tuple(tuple(int(round(v * (n - 1) / 24)) for v in f) for f in fibers)
+
+    rows = [(0, y, 24, y) for y in (2, 6, 10, 14, 18, 22)]
+    crossed = [(0, y, 24, y) for y in (4, 8, 12, 16, 20)], [(x, 0, x, 24) for x in (4, 8, 12, 16, 20)]
+    return {"saddle": hand_saddle(n), "stripes": FiberPattern(top=scale(*rows)),
+            "crossed": FiberPattern(top=scale(*crossed[0]), bottom=scale(*crossed[1])),
+            "asymmetric": FiberPattern(top=scale((2, 3, 20, 18), (5, 21, 16, 1)),
+                                       bottom=scale((0, 12, 24, 12), (10, 1, 11, 23)))}

@@ -1,0 +1,400 @@
+"""``fibersheet calibrate``: the sheet's numbers fitted to captured sheets.
+
+The cost of a candidate sheet is the paper's Eq. 2 between its simulated and the measured marker
+heights, each capture's resting tilt removed as ``capture`` does, averaged over the fitted captures.
+The search runs in three stages, each on the batched simulator:
+
+1. CMA-ES (pycma) on the log-parameters, scaled to [0, 1] within their bounds: every candidate of a
+   generation on every capture in one ``simulate`` batch. A candidate whose sheet does not settle on
+   some capture is told a large finite cost.
+2. The marker heights' Jacobian at the best candidate (one-sided differences, one batch), the directions
+   it cannot see (singular values far below the largest, then confirmed by simulating a step along them
+   and finding that what it changed is only the other directions' doing: a modulus scale, the density),
+   and a few chord steps: the linearized cost is an L1 fit, solved exactly as a linear program within a
+   trust region, each step kept only if the simulated cost falls.
+3. The uncertainty: the linearized fit repeated on markers drawn with replacement (a bootstrap over
+   markers, each capture's plane refitted to its draw); and the held-out captures' errors.
+
+A parameter the markers cannot see along is reported as not identifiable, with the combinations they do
+determine (e.g. fiber_modulus_pa / passive_modulus_pa) instead, and keeps its starting value in spec.json.
+One whose 2-sigma range is wider than its bounds is reported as not determined by these captures, and
+keeps its starting value too. The folder's files are listed in ``calibrate``'s docstring.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import cma
+import numpy as np
+
+from sim import RelaxConfig, SheetSpec, simulate
+from sim.grid import marker_centres_m
+from sim.metrics import marker_heights
+
+from . import identify
+from .calibration_report import write_outputs
+from .captured import CaptureData, read_capture_dir
+from .run_folder import RunFolder
+from .sheet_params import make_parameters, spec_at
+
+# The cost CMA-ES is told for a candidate that did not settle on every capture (a transfer error of 100,000 %).
+PENALTY = 1e3
+# How far (in log units: a factor of 2) the check steps along a direction the Jacobian hardly sees.
+NULL_STEP = math.log(2.0)
+
+
+class CalibrationError(ValueError):
+    """Captures, settings or a run folder that calibrate cannot use; the message says which and why."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CalibrationConfig:
+    """population: CMA-ES candidates a generation, each simulated on every fitted capture; generations:
+    CMA-ES generations; sigma0: its first step, a fraction of each parameter's log-bounds; polish_steps:
+    chord steps after the search; polish_trust: the largest first chord step, a fraction of the
+    log-bounds; fd_step: the Jacobian's step, a fraction of the log-bounds; bootstrap: draws of the markers
+    for the uncertainty; null_rtol: singular values below this fraction of the largest are checked for
+    being null; null_change: a step of ln 2 along a checked direction whose change of the leveled marker
+    heights, less what the other directions explain of it, is below this fraction of their relief makes
+    it a null direction (``identify.unexplained_change``)."""
+
+    population: int = 12
+    generations: int = 15
+    sigma0: float = 0.2
+    seed: int = 0
+    polish_steps: int = 3
+    polish_trust: float = 0.1
+    fd_step: float = 0.02
+    bootstrap: int = 200
+    null_rtol: float = 0.01
+    null_change: float = 1e-3
+
+    def __post_init__(self):
+        for name in ("population", "generations", "bootstrap"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < (2 if name != "generations" else 1):
+                raise ValueError(f"{name} must be an integer of at least {2 if name != 'generations' else 1}, "
+                                 f"got {value!r}")
+        if not isinstance(self.polish_steps, int) or self.polish_steps < 0:
+            raise ValueError(f"polish_steps must be an integer >= 0, got {self.polish_steps!r}")
+        for name in ("sigma0", "polish_trust", "fd_step", "null_rtol", "null_change"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 < value < 1):
+                raise ValueError(f"{name} must be in (0, 1), got {value!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def planned_sheets(config: CalibrationConfig, k: int, fitted: int, held_out: int) -> int:
+    """At most the sheets a run simulates, besides 2 per fitted capture for each direction the markers may
+    not see."""
+    c = config
+    return 2 * (fitted + held_out) + fitted * (c.population * c.generations + k + c.polish_steps)
+
+
+class GeneratorNormal:
+    """pycma's ``randn(lam, N)`` from a numpy Generator, so a checkpoint resumes the same draws."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def __call__(self, *shape):
+        return self.rng.standard_normal(shape)
+
+
+@dataclass
+class CalibrationState:
+    """All a resumed run needs. x: log coordinates (k,); sim: marker heights (C, m) or (C + H, m), metres."""
+
+    stage: str  # "search", "polish" or "final"
+    generation: int  # CMA-ES generations done
+    strategy: object
+    best_x: np.ndarray
+    best_cost: float
+    best_sim: np.ndarray
+    before_sim: np.ndarray
+    history: list
+    sheets: int
+    jac: np.ndarray | None = None
+    null: np.ndarray | None = None  # (k, q): the confirmed null directions
+    null_checks: list = field(default_factory=list)
+    polish: list = field(default_factory=list)
+    polish_done: bool = False
+
+
+class Problem:
+    """The captures, the parameters and the simulator settings: what every stage shares."""
+
+    def __init__(self, captures, holdout, params, start: SheetSpec, relax: RelaxConfig, device: str):
+        self.captures, self.holdout, self.params = list(captures), list(holdout), params
+        self.start, self.relax, self.device = start, relax, device
+        self.names = [p.name for p in params]
+        self.x0 = np.array([float(p.to_log(p.start)) for p in params])
+        self.lo = np.array([p.log_bounds[0] for p in params])
+        self.hi = np.array([p.log_bounds[1] for p in params])
+        self.xy = marker_centres_m(start.diameter_voxels, start.voxel_size_m)
+        self.real = np.stack([c.heights_m for c in self.captures])
+        self.real_all = np.stack([c.heights_m for c in self.captures + self.holdout])
+
+    def spec(self, x) -> SheetSpec:
+        return spec_at(self.start, self.params, x)
+
+    def simulate(self, xs, which: str, state: CalibrationState | None = None):
+        """Marker heights (len(xs), captures, m) of every point on the "fitted", "held-out" or "all" captures,
+        one batch; NaN where a sheet did not settle. A fitted voxel size is simulated at the starting one and
+        its heights scaled: without gravity the equilibrium is scale-free (a test checks it against a
+        direct simulation), and so every candidate stays on one grid, in one batch."""
+        caps = {"fitted": self.captures, "held-out": self.holdout, "all": self.captures + self.holdout}[which]
+        if not caps or not len(xs):
+            return np.zeros((len(xs), len(caps), len(self.xy)))
+        specs, scales = [], []
+        for x in xs:
+            spec = self.spec(x)
+            scales.append(spec.voxel_size_m / self.start.voxel_size_m)
+            specs += [replace(spec, voxel_size_m=self.start.voxel_size_m)] * len(caps)
+        result = simulate([c.pattern for _ in xs for c in caps], spec=specs, config=self.relax, device=self.device)
+        heights = marker_heights(result.top).reshape(len(xs), len(caps), -1)
+        settled = (result.converged & ~result.diverged).reshape(len(xs), len(caps))
+        heights = np.where(settled[..., None], heights * np.array(scales)[:, None, None], np.nan)
+        if state is not None:
+            state.sheets += len(specs)
+        return heights
+
+    def costs(self, sim: np.ndarray) -> np.ndarray:
+        """(P,) the mean transfer error over the fitted captures of each point's heights (P, C, m)."""
+        errors = identify.transfer_errors(sim, self.real, self.xy)
+        return np.where(np.isfinite(errors).all(axis=-1), errors.mean(axis=-1), PENALTY)
+
+    def denominators(self, sim: np.ndarray) -> np.ndarray:
+        """(C,): each fitted capture's Eq. 2 denominator at ``sim`` (C, m): its summed leveled heights."""
+        return np.abs(identify.level(self.real, sim, self.xy)).sum(axis=-1)
+
+    def to_unit(self, x):
+        return (np.asarray(x) - self.lo) / (self.hi - self.lo)
+
+    def from_unit(self, u):
+        return self.lo + np.asarray(u) * (self.hi - self.lo)
+
+
+def common_sheet(captures) -> SheetSpec:
+    """The sheet every capture's design was made for, or an error naming two that disagree."""
+    first = captures[0]
+    for other in captures[1:]:
+        if other.sheet != first.sheet:
+            differ = [k for k, v in first.sheet.to_dict().items() if other.sheet.to_dict()[k] != v]
+            shown = ", ".join(f"{k} {getattr(first.sheet, k)} vs {getattr(other.sheet, k)}" for k in differ)
+            raise CalibrationError(f"captures {first.folder} and {other.folder} were measured on different sheets "
+                                   f"({shown}); give the sheet to start from with --spec")
+    return first.sheet
+
+
+def _start(problem: Problem, config: CalibrationConfig) -> CalibrationState:
+    """The starting sheet on every capture, and CMA-ES's first generation; checks that each design settles."""
+    before = problem.simulate([problem.x0], "all")[0]
+    sheets = len(problem.captures) + len(problem.holdout)
+    rng = np.random.default_rng(config.seed)
+    opts = {"bounds": [0.0, 1.0], "popsize": config.population, "seed": np.nan, "randn": GeneratorNormal(rng),
+            "verbose": -9, "verb_log": 0, "verb_disp": 0}
+    es = cma.CMAEvolutionStrategy(problem.to_unit(problem.x0), config.sigma0, opts)
+    C = len(problem.captures)
+    state = CalibrationState("search", 0, es, problem.x0.copy(), float(problem.costs(before[None, :C])[0]),
+                             before[:C].copy(), before, [], sheets)
+    settled = np.isfinite(before[:C]).all(axis=-1)
+    sim = _generation(problem, state)
+    settled |= np.isfinite(sim).all(axis=-1).any(axis=0)
+    for c in np.flatnonzero(~settled):
+        tried = 1 + config.population
+        raise CalibrationError(f"capture {problem.captures[c].folder}: its design did not settle on any of the "
+                               f"{tried} sheets tried (the starting sheet and CMA-ES's first {config.population} "
+                               "candidates): it diverges or needs more steps (--max-steps) everywhere in the "
+                               "bounds; check the design and the bounds")
+    return state
+
+
+def _generation(problem: Problem, state: CalibrationState) -> np.ndarray:
+    es = state.strategy
+    us = [np.asarray(u) for u in es.ask()]
+    xs = [problem.from_unit(u) for u in us]
+    sim = problem.simulate(xs, "fitted", state)
+    costs = problem.costs(sim)
+    es.tell(us, list(costs))
+    k = int(np.argmin(costs))
+    if costs[k] < state.best_cost:
+        state.best_x, state.best_cost, state.best_sim = xs[k], float(costs[k]), sim[k]
+    finite = costs[costs < PENALTY]
+    state.history.append({
+        "generation": state.generation, "best_cost": state.best_cost, "generation_best": float(costs.min()),
+        "generation_mean": float(finite.mean()) if len(finite) else None, "unsettled": int((costs >= PENALTY).sum()),
+        "sigma": float(es.sigma), "sheets": state.sheets,
+        **{p.name: float(p.from_log(v)) for p, v in zip(problem.params, state.best_x)}})
+    state.generation += 1
+    return sim
+
+
+def _jacobian(problem: Problem, state: CalibrationState, config: CalibrationConfig):
+    """One-sided differences from the best point (whose heights are known), stepping inward at a bound; then
+    the null directions, each confirmed by a simulated step."""
+    k = len(problem.params)
+    h = config.fd_step * (problem.hi - problem.lo)
+    h = np.where(state.best_x + h <= problem.hi, h, -h)
+    sim = problem.simulate([state.best_x + h[j] * np.eye(k)[j] for j in range(k)], "fitted", state)
+    jac = np.moveaxis((sim - state.best_sim) / h[:, None, None], 0, -1)  # (C, m, k)
+    if not np.isfinite(jac).all():
+        raise CalibrationError("a sheet beside the best candidate did not settle, so the fit's sensitivity is "
+                               "unknown there; narrow the bounds away from where the sheets diverge")
+    relief = identify.leveled_relief(state.best_sim, problem.xy)
+    suspects = identify.null_candidates(jac, relief, problem.xy, config.null_rtol)
+    null = []
+    if suspects.shape[1]:
+        points = [state.best_x + s * NULL_STEP * v for v in suspects.T for s in (1, -1)]
+        sim = problem.simulate(points, "fitted", state)
+        for q, v in enumerate(suspects.T):
+            other = identify.complement(v[:, None], k)
+            steps = [sim[2 * q] - state.best_sim, sim[2 * q + 1] - state.best_sim]
+            left, (up, down) = identify.unexplained_change(steps, jac, other, problem.xy, relief)
+            # The direction as the steps saw it: the suspect less the others' share the fit found in it.
+            seen = v - other @ ((up - down) / (2 * NULL_STEP))
+            seen /= np.linalg.norm(seen)
+            state.null_checks.append({"direction": dict(zip(problem.names, map(float, seen))),
+                                      "relative_change_left": left, "null": bool(left < config.null_change)})
+            if left < config.null_change:
+                null.append(seen)
+    state.jac = jac
+    state.null = np.array(null).T if null else np.zeros((k, 0))
+
+
+def _polish_step(problem: Problem, state: CalibrationState, config: CalibrationConfig):
+    """One chord step: the linearized L1 fit from the best point (with the Jacobian of stage 2) within a trust
+    region, kept if the simulated cost falls; a step not kept halves the region for the next."""
+    basis = identify.complement(state.null, len(problem.params))
+    if basis.shape[1] == 0:
+        state.polish_done = True
+        return
+    width = problem.hi - problem.lo
+    trust = config.polish_trust * 0.5 ** sum(not p["accepted"] for p in state.polish) * width
+    lower, upper = np.maximum(problem.lo - state.best_x, -trust), np.minimum(problem.hi - state.best_x, trust)
+    dx = identify.linear_step(problem.real, state.best_sim, state.jac, problem.xy,
+                              problem.denominators(state.best_sim), basis, lower, upper)
+    if np.max(np.abs(dx) / width) < 1e-6:
+        state.polish.append({"cost": state.best_cost, "accepted": False, "note": "no step left"})
+        state.polish_done = True
+        return
+    x = state.best_x + dx
+    sim = problem.simulate([x], "fitted", state)[0]
+    cost = float(problem.costs(sim[None])[0])
+    accepted = cost < state.best_cost
+    state.polish.append({"cost": cost, "accepted": accepted,
+                         **{p.name: float(p.from_log(v)) for p, v in zip(problem.params, x)}})
+    if accepted:
+        state.best_x, state.best_cost, state.best_sim = x, cost, sim
+
+
+def calibrate(out, captures, holdout=(), fit=("active_growth",), bounds: dict | None = None, spec=None,
+              config: CalibrationConfig = CalibrationConfig(), relax: RelaxConfig = RelaxConfig(), device: str = "cpu",
+              resume: bool = False, progress=True) -> dict:
+    """Fit the sheet parameters ``fit`` to the capture folders (or CaptureData) ``captures``; returns the
+    contents of calibration.json.
+
+    holdout: captures that are only scored, before and after. bounds: {name: (low, high)} in the field's
+    units (default: ``sheet_params.default_bounds``). spec: the sheet to start from (a SheetSpec, dict or
+    JSON path; fields it leaves out are the captures'); None: the sheet the captures' designs were made for.
+    progress: True (a bar), False, or a callable(stage, step) called after each checkpoint.
+
+    The run folder ``out``: config.json, status.json, checkpoint.pkl (after every generation and chord
+    step; ``resume=True`` continues a killed run, ending as an uninterrupted one), history.json/.csv,
+    spec.json (the calibrated SheetSpec), calibration.json, heights_<k>_<capture>.png (simulated against
+    measured marker heights, before and after), errors.png and search.png.
+    """
+    captures = [c if isinstance(c, CaptureData) else read_capture_dir(c) for c in captures]
+    holdout = [c if isinstance(c, CaptureData) else read_capture_dir(c) for c in holdout]
+    if not captures:
+        raise CalibrationError("give at least one capture folder to fit")
+    start, where = _start_sheet(captures + holdout, spec)
+    params = make_parameters(list(fit), start, bounds, where)
+    problem = Problem(captures, holdout, params, start, relax, device)
+    folder = RunFolder(Path(out), _settings(problem, config))
+    folder.check(resume)
+    if resume:
+        state = folder.load()
+    else:
+        state = _start(problem, config)  # every design checked before anything is written
+        folder.begin(state)
+    _report = _progress(progress, config)
+    _report("search", state)
+    while state.generation < config.generations:
+        _generation(problem, state)
+        folder.save(state)
+        _report("search", state)
+    if state.stage == "search":
+        state.stage = "polish"
+        _jacobian(problem, state, config)
+        folder.save(state)
+        _report("jacobian", state)
+    while not state.polish_done and len(state.polish) < config.polish_steps:
+        _polish_step(problem, state, config)
+        folder.save(state)
+        _report("polish", state)
+    _report("close", state)
+    summary = write_outputs(folder, problem, state, config)
+    folder.finish()
+    return summary
+
+
+def _start_sheet(captures, spec) -> tuple[SheetSpec, str]:
+    from sim.spec import load_spec
+
+    recorded = common_sheet(captures) if spec is None else captures[0].sheet
+    if spec is None:
+        return recorded, f"the sheet of the captures' designs, {captures[0].folder / 'design.json'}"
+    if isinstance(spec, SheetSpec):
+        sheet, where = spec, "the given sheet"
+    elif isinstance(spec, dict):
+        sheet, where = SheetSpec.from_dict({**recorded.to_dict(), **spec}), "the given sheet"
+    else:
+        sheet, where = load_spec(spec, defaults=recorded.to_dict()), f"--spec {spec}"
+    for c in captures:
+        if c.sheet.diameter_voxels != sheet.diameter_voxels:
+            raise CalibrationError(f"{where} is {sheet.diameter_voxels} voxels across, but capture {c.folder} "
+                                   f"measured a design for {c.sheet.diameter_voxels}")
+    return sheet, where
+
+
+def _settings(problem: Problem, config: CalibrationConfig) -> dict:
+    def describe(c):
+        return {"folder": str(c.folder.resolve()), "design": c.pattern.to_dict(), "heights_m": c.heights_m.tolist()}
+
+    return {"captures": [describe(c) for c in problem.captures], "holdout": [describe(c) for c in problem.holdout],
+            "fit": {p.name: {"start": p.start, "bounds": [p.low, p.high]} for p in problem.params},
+            "sheet": problem.start.to_dict(), "search": config.to_dict(), "relax": problem.relax.to_dict(),
+            "device": problem.device}
+
+
+def _progress(progress, config: CalibrationConfig):
+    if callable(progress):
+        return progress
+    if not progress:
+        return lambda stage, state: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=config.generations, desc="calibrate: CMA-ES generations", unit="gen")
+
+    def report(stage, state):
+        if stage == "search":
+            bar.n = state.generation
+            bar.set_postfix(cost=f"{state.best_cost:.2%}", sheets=state.sheets)
+            bar.refresh()
+        elif stage == "jacobian":
+            bar.close()
+            tqdm.write(f"sensitivities at the best sheet: {len(state.null_checks)} direction(s) checked, "
+                       f"{state.null.shape[1]} the markers cannot see")
+        elif stage == "polish":
+            step = state.polish[-1]
+            tqdm.write(f"chord step {len(state.polish)}: cost {step['cost']:.2%}"
+                       f"{'' if step['accepted'] else ' (not kept)'}")
+        elif stage == "close":
+            bar.close()
+    return report
