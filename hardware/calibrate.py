@@ -24,30 +24,23 @@ keeps its starting value too. The folder's files are listed in ``calibrate``'s d
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cma
 import numpy as np
 
-from sim import RelaxConfig, SheetSpec, simulate
-from sim.grid import marker_centres_m
-from sim.metrics import marker_heights
+from sim import RelaxConfig
 
 from . import identify
+from .calibration_problem import PENALTY, CalibrationError, Problem, start_sheet
 from .calibration_report import write_outputs
 from .captured import CaptureData, read_capture_dir
 from .run_folder import RunFolder
-from .sheet_params import make_parameters, spec_at
+from .sheet_params import make_parameters
 
-# The cost CMA-ES is told for a candidate that did not settle on every capture (a transfer error of 100,000 %).
-PENALTY = 1e3
 # How far (in log units: a factor of 2) the check steps along a direction the Jacobian hardly sees.
 NULL_STEP = math.log(2.0)
-
-
-class CalibrationError(ValueError):
-    """Captures, settings or a run folder that calibrate cannot use; the message says which and why."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,7 +58,7 @@ class CalibrationConfig:
     generations: int = 15
     sigma0: float = 0.2
     seed: int = 0
-    polish_steps: int = 3
+    polish_steps: int = 5
     polish_trust: float = 0.1
     fd_step: float = 0.02
     bootstrap: int = 200
@@ -124,72 +117,7 @@ class CalibrationState:
     null_checks: list = field(default_factory=list)
     polish: list = field(default_factory=list)
     polish_done: bool = False
-
-
-class Problem:
-    """The captures, the parameters and the simulator settings: what every stage shares."""
-
-    def __init__(self, captures, holdout, params, start: SheetSpec, relax: RelaxConfig, device: str):
-        self.captures, self.holdout, self.params = list(captures), list(holdout), params
-        self.start, self.relax, self.device = start, relax, device
-        self.names = [p.name for p in params]
-        self.x0 = np.array([float(p.to_log(p.start)) for p in params])
-        self.lo = np.array([p.log_bounds[0] for p in params])
-        self.hi = np.array([p.log_bounds[1] for p in params])
-        self.xy = marker_centres_m(start.diameter_voxels, start.voxel_size_m)
-        self.real = np.stack([c.heights_m for c in self.captures])
-        self.real_all = np.stack([c.heights_m for c in self.captures + self.holdout])
-
-    def spec(self, x) -> SheetSpec:
-        return spec_at(self.start, self.params, x)
-
-    def simulate(self, xs, which: str, state: CalibrationState | None = None):
-        """Marker heights (len(xs), captures, m) of every point on the "fitted", "held-out" or "all" captures,
-        one batch; NaN where a sheet did not settle. A fitted voxel size is simulated at the starting one and
-        its heights scaled: without gravity the equilibrium is scale-free (a test checks it against a
-        direct simulation), and so every candidate stays on one grid, in one batch."""
-        caps = {"fitted": self.captures, "held-out": self.holdout, "all": self.captures + self.holdout}[which]
-        if not caps or not len(xs):
-            return np.zeros((len(xs), len(caps), len(self.xy)))
-        specs, scales = [], []
-        for x in xs:
-            spec = self.spec(x)
-            scales.append(spec.voxel_size_m / self.start.voxel_size_m)
-            specs += [replace(spec, voxel_size_m=self.start.voxel_size_m)] * len(caps)
-        result = simulate([c.pattern for _ in xs for c in caps], spec=specs, config=self.relax, device=self.device)
-        heights = marker_heights(result.top).reshape(len(xs), len(caps), -1)
-        settled = (result.converged & ~result.diverged).reshape(len(xs), len(caps))
-        heights = np.where(settled[..., None], heights * np.array(scales)[:, None, None], np.nan)
-        if state is not None:
-            state.sheets += len(specs)
-        return heights
-
-    def costs(self, sim: np.ndarray) -> np.ndarray:
-        """(P,) the mean transfer error over the fitted captures of each point's heights (P, C, m)."""
-        errors = identify.transfer_errors(sim, self.real, self.xy)
-        return np.where(np.isfinite(errors).all(axis=-1), errors.mean(axis=-1), PENALTY)
-
-    def denominators(self, sim: np.ndarray) -> np.ndarray:
-        """(C,): each fitted capture's Eq. 2 denominator at ``sim`` (C, m): its summed leveled heights."""
-        return np.abs(identify.level(self.real, sim, self.xy)).sum(axis=-1)
-
-    def to_unit(self, x):
-        return (np.asarray(x) - self.lo) / (self.hi - self.lo)
-
-    def from_unit(self, u):
-        return self.lo + np.asarray(u) * (self.hi - self.lo)
-
-
-def common_sheet(captures) -> SheetSpec:
-    """The sheet every capture's design was made for, or an error naming two that disagree."""
-    first = captures[0]
-    for other in captures[1:]:
-        if other.sheet != first.sheet:
-            differ = [k for k, v in first.sheet.to_dict().items() if other.sheet.to_dict()[k] != v]
-            shown = ", ".join(f"{k} {getattr(first.sheet, k)} vs {getattr(other.sheet, k)}" for k in differ)
-            raise CalibrationError(f"captures {first.folder} and {other.folder} were measured on different sheets "
-                                   f"({shown}); give the sheet to start from with --spec")
-    return first.sheet
+    trust: float | None = None  # the next chord step's largest move, a fraction of the log-bounds
 
 
 def _start(problem: Problem, config: CalibrationConfig) -> CalibrationState:
@@ -255,6 +183,11 @@ def _jacobian(problem: Problem, state: CalibrationState, config: CalibrationConf
         for q, v in enumerate(suspects.T):
             other = identify.complement(v[:, None], k)
             steps = [sim[2 * q] - state.best_sim, sim[2 * q + 1] - state.best_sim]
+            if not np.isfinite(steps).all():  # it leads where sheets do not settle: the markers do see it
+                state.null_checks.append({"direction": dict(zip(problem.names, map(float, v))),
+                                          "relative_change_left": None, "null": False,
+                                          "note": "a sheet a factor 2 along it did not settle"})
+                continue
             left, (up, down) = identify.unexplained_change(steps, jac, other, problem.xy, relief)
             # The direction as the steps saw it: the suspect less the others' share the fit found in it.
             seen = v - other @ ((up - down) / (2 * NULL_STEP))
@@ -269,17 +202,19 @@ def _jacobian(problem: Problem, state: CalibrationState, config: CalibrationConf
 
 def _polish_step(problem: Problem, state: CalibrationState, config: CalibrationConfig):
     """One chord step: the linearized L1 fit from the best point (with the Jacobian of stage 2) within a trust
-    region, kept if the simulated cost falls; a step not kept halves the region for the next."""
+    region, kept if the simulated cost falls; after a step not kept the next may move half as far."""
     basis = identify.complement(state.null, len(problem.params))
     if basis.shape[1] == 0:
         state.polish_done = True
         return
     width = problem.hi - problem.lo
-    trust = config.polish_trust * 0.5 ** sum(not p["accepted"] for p in state.polish) * width
+    if state.trust is None:
+        state.trust = config.polish_trust
+    trust = state.trust * width
     lower, upper = np.maximum(problem.lo - state.best_x, -trust), np.minimum(problem.hi - state.best_x, trust)
     dx = identify.linear_step(problem.real, state.best_sim, state.jac, problem.xy,
                               problem.denominators(state.best_sim), basis, lower, upper)
-    if np.max(np.abs(dx) / width) < 1e-6:
+    if np.max(np.abs(dx) / width) < 1e-4:  # below what the relaxation resolves
         state.polish.append({"cost": state.best_cost, "accepted": False, "note": "no step left"})
         state.polish_done = True
         return
@@ -291,6 +226,8 @@ def _polish_step(problem: Problem, state: CalibrationState, config: CalibrationC
                          **{p.name: float(p.from_log(v)) for p, v in zip(problem.params, x)}})
     if accepted:
         state.best_x, state.best_cost, state.best_sim = x, cost, sim
+    else:  # the linearization did not hold that far: half this step is the most the next may take
+        state.trust = 0.5 * float(np.max(np.abs(dx) / width))
 
 
 def calibrate(out, captures, holdout=(), fit=("active_growth",), bounds: dict | None = None, spec=None,
@@ -313,7 +250,7 @@ def calibrate(out, captures, holdout=(), fit=("active_growth",), bounds: dict | 
     holdout = [c if isinstance(c, CaptureData) else read_capture_dir(c) for c in holdout]
     if not captures:
         raise CalibrationError("give at least one capture folder to fit")
-    start, where = _start_sheet(captures + holdout, spec)
+    start, where = start_sheet(captures + holdout, spec)
     params = make_parameters(list(fit), start, bounds, where)
     problem = Problem(captures, holdout, params, start, relax, device)
     folder = RunFolder(Path(out), _settings(problem, config))
@@ -330,6 +267,9 @@ def calibrate(out, captures, holdout=(), fit=("active_growth",), bounds: dict | 
         folder.save(state)
         _report("search", state)
     if state.stage == "search":
+        if state.best_cost >= PENALTY:
+            raise CalibrationError("no sheet tried settled on every fitted capture at once (each design settles "
+                                   "somewhere, but never all together): narrow the bounds or give more --generations")
         state.stage = "polish"
         _jacobian(problem, state, config)
         folder.save(state)
@@ -342,25 +282,6 @@ def calibrate(out, captures, holdout=(), fit=("active_growth",), bounds: dict | 
     summary = write_outputs(folder, problem, state, config)
     folder.finish()
     return summary
-
-
-def _start_sheet(captures, spec) -> tuple[SheetSpec, str]:
-    from sim.spec import load_spec
-
-    recorded = common_sheet(captures) if spec is None else captures[0].sheet
-    if spec is None:
-        return recorded, f"the sheet of the captures' designs, {captures[0].folder / 'design.json'}"
-    if isinstance(spec, SheetSpec):
-        sheet, where = spec, "the given sheet"
-    elif isinstance(spec, dict):
-        sheet, where = SheetSpec.from_dict({**recorded.to_dict(), **spec}), "the given sheet"
-    else:
-        sheet, where = load_spec(spec, defaults=recorded.to_dict()), f"--spec {spec}"
-    for c in captures:
-        if c.sheet.diameter_voxels != sheet.diameter_voxels:
-            raise CalibrationError(f"{where} is {sheet.diameter_voxels} voxels across, but capture {c.folder} "
-                                   f"measured a design for {c.sheet.diameter_voxels}")
-    return sheet, where
 
 
 def _settings(problem: Problem, config: CalibrationConfig) -> dict:
@@ -380,21 +301,23 @@ def _progress(progress, config: CalibrationConfig):
         return lambda stage, state: None
     from tqdm import tqdm
 
-    bar = tqdm(total=config.generations, desc="calibrate: CMA-ES generations", unit="gen")
+    bar = None
 
     def report(stage, state):
+        nonlocal bar
         if stage == "search":
-            bar.n = state.generation
+            if bar is None:
+                bar = tqdm(total=config.generations, initial=state.generation, desc="calibrate: CMA-ES generations",
+                           unit="gen")
+            bar.update(state.generation - bar.n)
             bar.set_postfix(cost=f"{state.best_cost:.2%}", sheets=state.sheets)
-            bar.refresh()
-        elif stage == "jacobian":
+        elif bar is not None:
             bar.close()
+        if stage == "jacobian":
             tqdm.write(f"sensitivities at the best sheet: {len(state.null_checks)} direction(s) checked, "
                        f"{state.null.shape[1]} the markers cannot see")
         elif stage == "polish":
             step = state.polish[-1]
             tqdm.write(f"chord step {len(state.polish)}: cost {step['cost']:.2%}"
                        f"{'' if step['accepted'] else ' (not kept)'}")
-        elif stage == "close":
-            bar.close()
     return report

@@ -60,13 +60,24 @@ def errors(path, captures):
     plt.close(fig)
 
 
-def search(path, history):
-    """The best cost against the CMA-ES generation."""
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    ax.plot([h["generation"] for h in history], [100 * h["best_cost"] for h in history], marker="o")
-    ax.set_xlabel("CMA-ES generation")
-    ax.set_ylabel("best mean transfer error (%)")
-    ax.set_yscale("log")
+def search(path, history, polish, start_cost):
+    """The best cost so far: the starting sheet, each CMA-ES generation, then each chord step (kept or not)."""
+    from matplotlib.ticker import MaxNLocator
+
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    gens = [h["generation"] + 1 for h in history]
+    ax.plot([0] + gens, [100 * start_cost] + [100 * h["best_cost"] for h in history], marker="o",
+            label="CMA-ES best so far (0: the starting sheet)")
+    if polish:
+        steps = [gens[-1] + k + 1 for k in range(len(polish))]
+        kept = [100 * p["cost"] for p in polish]
+        ax.scatter(steps, kept, marker="s", c=["C2" if p["accepted"] else "C3" for p in polish],
+                   label="chord steps (green: kept, red: not)", zorder=3)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("generation, then chord step")
+    ax.set_ylabel("mean transfer error (%)")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -89,8 +89,8 @@ def _parameters(problem, found) -> tuple[dict, list, list]:
         else:
             value = float(p.from_log(x[j]))
             slope = value + 1.0 if p.name in STRETCH_FIELDS else value  # d value / d x
-            entry.update(identifiable=True, value=value, uncertainty=abs(slope) * sigma[j],
-                         relative_uncertainty=abs(slope) * sigma[j] / abs(value) if value else None,
+            entry.update(identifiable=True, value=value, uncertainty=float(abs(slope) * sigma[j]),
+                         relative_uncertainty=float(abs(slope) * sigma[j] / abs(value)) if value else None,
                          interval_1sigma=[float(p.from_log(x[j] - sigma[j])), float(p.from_log(x[j] + sigma[j]))])
         fitted[p.name] = entry
     for j, c in found["combos"].items():
@@ -160,7 +160,8 @@ def write_outputs(folder, problem, state, config) -> dict:
                                           cap.heights_m, state.before_sim[c], after[c], problem.xy,
                                           entry["transfer_error_before"], entry["transfer_error_after"])
     calibration_plots.errors(folder.path / "errors.png", caps)
-    calibration_plots.search(folder.path / "search.png", state.history)
+    start_cost = float(problem.costs(state.before_sim[None, :len(problem.captures)])[0])
+    calibration_plots.search(folder.path / "search.png", state.history, state.polish, start_cost)
     return summary
 
 

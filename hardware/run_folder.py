@@ -8,6 +8,8 @@ import pickle
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from .calibration_problem import CalibrationError
+
 
 def package_version() -> str:
     try:
@@ -35,8 +37,6 @@ class RunFolder:
         self.checkpoint = self.path / "checkpoint.pkl"
 
     def check(self, resume: bool):
-        from .calibrate import CalibrationError
-
         if resume:
             if not self.checkpoint.exists():
                 raise CalibrationError(f"{self.path}: nothing to resume (no checkpoint.pkl); start without --resume")

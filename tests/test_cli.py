@@ -62,7 +62,7 @@ def test_missing_gpu_is_a_clear_error_and_otherwise_never_mentioned(tmp_path):
 def test_python_m_fibersheet_is_the_command():
     proc = subprocess.run([sys.executable, "-m", "fibersheet", "--help"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and "usage: fibersheet" in proc.stdout
-    for command in ("simulate", "evolve", "compare", "capture", "template", "train", "design", "report"):
+    for command in ("simulate", "evolve", "compare", "capture", "template", "train", "design", "report", "calibrate"):
         assert command in proc.stdout
 
 
