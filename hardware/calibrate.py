@@ -239,7 +239,7 @@ def calibrate(out, captures, holdout=(), fit=("active_growth",), bounds: dict | 
     holdout: captures that are only scored, before and after. bounds: {name: (low, high)} in the field's
     units (default: ``sheet_params.default_bounds``). spec: the sheet to start from (a SheetSpec, dict or
     JSON path; fields it leaves out are the captures'); None: the sheet the captures' designs were made for.
-    progress: True (a bar), False, or a callable(stage, step) called after each checkpoint.
+    progress: True (a bar), False, or a callable(stage, state) called after each checkpoint.
 
     The run folder ``out``: config.json, status.json, checkpoint.pkl (after every generation and chord
     step; ``resume=True`` continues a killed run, ending as an uninterrupted one), history.json/.csv,
