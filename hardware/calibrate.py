@@ -8,10 +8,10 @@ The search runs in three stages, each on the batched simulator:
    generation on every capture in one ``simulate`` batch. A candidate whose sheet does not settle on
    some capture is told a large finite cost.
 2. The marker heights' Jacobian at the best candidate (one-sided differences, one batch), the directions
-   it cannot see (singular values far below the largest, then confirmed by simulating a step along them
-   and finding that what it changed is only the other directions' doing: a modulus scale, the density),
-   and a few chord steps: the linearized cost is an L1 fit, solved exactly as a linear program within a
-   trust region, each step kept only if the simulated cost falls.
+   it cannot see (singular values far below the largest, then confirmed by simulating a factor-2 step
+   along them that changes no marker height: a modulus scale, the density), and a few chord steps: the
+   linearized cost is an L1 fit, solved exactly as a linear program within a trust region, each step kept
+   only if the simulated cost falls.
 3. The uncertainty: the linearized fit repeated on markers drawn with replacement (a bootstrap over
    markers, each capture's plane refitted to its draw); and the held-out captures' errors.
 
@@ -39,8 +39,10 @@ from .captured import CaptureData, read_capture_dir
 from .run_folder import RunFolder
 from .sheet_params import make_parameters
 
-# How far (in log units: a factor of 2) the check steps along a direction the Jacobian hardly sees.
+# How far (in log units: a factor of 2) the check steps along a direction the Jacobian hardly sees, and how
+# many times a suspect is corrected and stepped again.
 NULL_STEP = math.log(2.0)
+NULL_ROUNDS = 3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,9 +52,8 @@ class CalibrationConfig:
     chord steps after the search; polish_trust: the largest first chord step, a fraction of the
     log-bounds; fd_step: the Jacobian's step, a fraction of the log-bounds; bootstrap: draws of the markers
     for the uncertainty; null_rtol: singular values below this fraction of the largest are checked for
-    being null; null_change: a step of ln 2 along a checked direction whose change of the leveled marker
-    heights, less what the other directions explain of it, is below this fraction of their relief makes
-    it a null direction (``identify.unexplained_change``)."""
+    being null; null_change: a direction along which a step of ln 2 either way changes the leveled marker
+    heights by less than this fraction of their relief is null (``_null_directions``)."""
 
     population: int = 12
     generations: int = 15
@@ -83,8 +84,8 @@ class CalibrationConfig:
 
 
 def planned_sheets(config: CalibrationConfig, k: int, fitted: int, held_out: int) -> int:
-    """At most the sheets a run simulates, besides 2 per fitted capture for each direction the markers may
-    not see."""
+    """At most the sheets a run simulates, besides 2 per fitted capture for each check of a direction the
+    markers may not see."""
     c = config
     return 2 * (fitted + held_out) + fitted * (c.population * c.generations + k + c.polish_steps)
 
@@ -103,7 +104,7 @@ class GeneratorNormal:
 class CalibrationState:
     """All a resumed run needs. x: log coordinates (k,); sim: marker heights (C, m) or (C + H, m), metres."""
 
-    stage: str  # "search", "polish" or "final"
+    stage: str  # "search" (CMA-ES), then "polish" (the Jacobian, the null directions and the chord steps)
     generation: int  # CMA-ES generations done
     strategy: object
     best_x: np.ndarray
@@ -174,30 +175,51 @@ def _jacobian(problem: Problem, state: CalibrationState, config: CalibrationConf
     if not np.isfinite(jac).all():
         raise CalibrationError("a sheet beside the best candidate did not settle, so the fit's sensitivity is "
                                "unknown there; narrow the bounds away from where the sheets diverge")
-    relief = identify.leveled_relief(state.best_sim, problem.xy)
-    suspects = identify.null_candidates(jac, relief, problem.xy, config.null_rtol)
-    null = []
-    if suspects.shape[1]:
-        points = [state.best_x + s * NULL_STEP * v for v in suspects.T for s in (1, -1)]
-        sim = problem.simulate(points, "fitted", state)
-        for q, v in enumerate(suspects.T):
-            other = identify.complement(v[:, None], k)
-            steps = [sim[2 * q] - state.best_sim, sim[2 * q + 1] - state.best_sim]
-            if not np.isfinite(steps).all():  # it leads where sheets do not settle: the markers do see it
-                state.null_checks.append({"direction": dict(zip(problem.names, map(float, v))),
-                                          "relative_change_left": None, "null": False,
-                                          "note": "a sheet a factor 2 along it did not settle"})
-                continue
-            left, (up, down) = identify.unexplained_change(steps, jac, other, problem.xy, relief)
-            # The direction as the steps saw it: the suspect less the others' share the fit found in it.
-            seen = v - other @ ((up - down) / (2 * NULL_STEP))
-            seen /= np.linalg.norm(seen)
-            state.null_checks.append({"direction": dict(zip(problem.names, map(float, seen))),
-                                      "relative_change_left": left, "null": bool(left < config.null_change)})
-            if left < config.null_change:
-                null.append(seen)
     state.jac = jac
-    state.null = np.array(null).T if null else np.zeros((k, 0))
+    state.null = _null_directions(problem, state, config, identify.leveled_relief(state.best_sim, problem.xy))
+
+
+def _null_directions(problem: Problem, state: CalibrationState, config: CalibrationConfig, relief) -> np.ndarray:
+    """(k, q): the directions the markers cannot see. Each suspect (a nearly blind direction of the Jacobian)
+    is stepped a factor 2 each way; it is null if the leveled heights then change by less than null_change
+    of their relief. If they change more, but only as the other directions' linear effects explain (the
+    Jacobian's error mixes a little of them into it), the suspect is corrected by what the fit found,
+    snapped to a simple power law if one is that close (``identify.snap``), and tried again, up to
+    NULL_ROUNDS times; a change the others cannot explain is a real, if weak, effect."""
+    k = len(problem.params)
+    pending = dict(enumerate(identify.null_candidates(state.jac, relief, problem.xy, config.null_rtol).T))
+    checks, null = {}, np.zeros((k, 0))
+    for attempt in range(1, NULL_ROUNDS + 1):
+        if not pending:
+            break
+        order = list(pending)
+        sim = problem.simulate([state.best_x + s * NULL_STEP * pending[q] for q in order for s in (1, -1)],
+                               "fitted", state)
+        for i, q in enumerate(order):
+            d = pending.pop(q)
+            steps = [sim[2 * i] - state.best_sim, sim[2 * i + 1] - state.best_sim]
+            entry = checks[q] = {"direction": dict(zip(problem.names, map(float, d))), "attempts": attempt,
+                                 "null": False}
+            if not np.isfinite(steps).all():
+                entry["note"] = "a sheet a factor 2 along it did not settle: the markers do see it"
+                continue
+            other = identify.complement(d[:, None], k)
+            entry["relative_change"], _ = identify.unexplained_change(steps, state.jac, np.zeros((k, 0)),
+                                                                      problem.xy, relief)
+            left, (up, down) = identify.unexplained_change(steps, state.jac, other, problem.xy, relief)
+            entry["relative_change_unexplained"] = left
+            if entry["relative_change"] < config.null_change:
+                fresh = d - null @ (null.T @ d)  # two suspects may lead to one null direction
+                if np.linalg.norm(fresh) < 0.3:
+                    entry["note"] = "the same null direction as another"
+                    continue
+                entry["null"] = True
+                null = np.column_stack([null, fresh / np.linalg.norm(fresh)])
+            elif left < config.null_change and attempt < NULL_ROUNDS:
+                corrected = d - other @ ((up - down) / (2 * NULL_STEP))
+                pending[q] = identify.snap(corrected)
+    state.null_checks = [checks[q] for q in sorted(checks)]
+    return null
 
 
 def _polish_step(problem: Problem, state: CalibrationState, config: CalibrationConfig):

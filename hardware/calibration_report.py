@@ -12,6 +12,9 @@ from .sheet_params import STRETCH_FIELDS
 
 # A null direction's entry below this (of a unit vector) does not involve that parameter.
 INVOLVED = 0.05
+# The calibrated sheet, moved along the null directions to hold the pivots at their start (and with the
+# undetermined values reset), may cost this much more than the best point before the best point is kept.
+MOVED_TOLERANCE = 0.01
 
 
 def _term(param) -> str:
@@ -57,7 +60,10 @@ def analyse(problem, state, config) -> dict:
     else:
         steps = np.zeros((2, k))
     samples = state.best_x + steps
-    sigma = _spread(samples)
+    cov = identify.curvature_covariance(problem.real, state.best_sim, state.jac, problem.xy, basis)
+    # Two estimates, the larger reported: the bootstrap misses a direction the linearized fit finds nearly
+    # flat (its L1 solution then sits on the same bound in every draw), the curvature does not.
+    sigma = np.maximum(_spread(samples), np.sqrt(np.clip(np.diag(cov), 0, None)))
     involved = np.linalg.norm(null, axis=1) > 0 if null.shape[1] else np.zeros(k, bool)
     undetermined = ~involved & (4 * sigma > problem.hi - problem.lo)
     pivots, combos = identify.determined_combinations(null)
@@ -66,7 +72,8 @@ def analyse(problem, state, config) -> dict:
         alpha = np.linalg.solve(null[pivots], x[pivots] - problem.x0[pivots])
         x = x - null @ alpha
     x[undetermined] = problem.x0[undetermined]
-    return {"null": null, "sigma": sigma, "samples": samples, "involved": involved, "undetermined": undetermined,
+    return {"null": null, "sigma": sigma, "samples": samples, "cov": cov, "involved": involved,
+            "undetermined": undetermined,
             "pivots": pivots, "combos": combos, "x": x}
 
 
@@ -95,7 +102,7 @@ def _parameters(problem, found) -> tuple[dict, list, list]:
         fitted[p.name] = entry
     for j, c in found["combos"].items():
         log_value = float(c @ x)
-        spread = float(_spread(found["samples"] @ c))
+        spread = max(float(_spread(found["samples"] @ c)), float(np.sqrt(max(c @ found["cov"] @ c, 0.0))))
         combos.append({"combination": _expression(problem.params, c),
                        "exponents": {p.name: float(e) for p, e in zip(problem.params, c) if e},
                        "value": float(np.exp(log_value)), "uncertainty": float(np.exp(log_value) * spread),
@@ -112,11 +119,17 @@ def _mean(values):
 def write_outputs(folder, problem, state, config) -> dict:
     """Simulate the calibrated sheet on every capture and write spec.json, calibration.json and the plots."""
     found = analyse(problem, state, config)
-    final = problem.spec(found["x"])
     if np.array_equal(found["x"], state.best_x):  # the fitted captures' heights there are known
         after = np.concatenate([state.best_sim, problem.simulate([found["x"]], "held-out", state)[0]])
     else:
         after = problem.simulate([found["x"]], "all", state)[0]
+        cost = float(problem.costs(after[None, :len(problem.captures)])[0])
+        if not cost <= state.best_cost * (1 + MOVED_TOLERANCE):
+            # Sliding along the null directions or resetting the undetermined values was not free after all:
+            # keep the best point, as it was found.
+            found.update(x=state.best_x.copy(), moved={"cost": cost, "kept": state.best_cost})
+            after = np.concatenate([state.best_sim, problem.simulate([found["x"]], "held-out", state)[0]])
+    final = problem.spec(found["x"])
     errors = {name: identify.transfer_errors(sim, problem.real_all, problem.xy)
               for name, sim in (("before", state.before_sim), ("after", after))}
     fitted, unseen, combos = _parameters(problem, found)
@@ -142,11 +155,16 @@ def write_outputs(folder, problem, state, config) -> dict:
         "captures": caps, "sheets_simulated": state.sheets, "generations": state.generation,
         "cost": "the mean over the fitted captures of Eq. 2 (sum |s_j - r_j| / sum |r_j|) with each capture's "
                 "resting offset and tilt (the least-squares plane of r - s) removed, as fibersheet capture does",
-        "uncertainty": f"1 sigma: the spread of the linearized L1 fit over {config.bootstrap} draws of each "
-                       "capture's markers with replacement (a bootstrap over markers)",
+        "uncertainty": f"1 sigma: the larger of the spread of the linearized L1 fit over {config.bootstrap} draws "
+                       "of each capture's markers with replacement (a bootstrap over markers) and the curvature "
+                       "estimate (pi/2) s^2 (J'J)^-1 (s: the residuals' RMS)",
         "start_sheet": problem.start.to_dict(), "sheet": final.to_dict(), "cost_best_seen": state.best_cost,
         "null_checks": state.null_checks, "polish": state.polish,
     }
+    if "moved" in found:
+        summary["note"] = (f"holding the pivots (and the undetermined values) at their start would have raised the "
+                           f"cost from {found['moved']['kept']:.2%} to {found['moved']['cost']:.2%}, so spec.json "
+                           "holds the best point found instead")
     folder.write("spec.json", final.to_dict())
     folder.write("calibration.json", summary)
     folder.write("history.json", state.history)

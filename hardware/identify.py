@@ -76,6 +76,30 @@ def unexplained_change(changes, jac: np.ndarray, other: np.ndarray, xy: np.ndarr
     return left, coefs
 
 
+def snap(d: np.ndarray, angle: float = 0.15) -> np.ndarray:
+    """The direction with equal entries (up to sign) on d's large entries and zero elsewhere, if it lies
+    within ``angle`` (rad) of d; else d. An invariance of the physics is a power law with small exponents
+    (all moduli times one factor), which is such a direction in log coordinates, while the Jacobian's
+    estimate of it is off by its finite-difference error."""
+    d = np.asarray(d, float) / np.linalg.norm(d)
+    simple = np.where(np.abs(d) >= 0.5 * np.abs(d).max(), np.sign(d), 0.0)
+    simple /= np.linalg.norm(simple)
+    return simple if np.arccos(min(1.0, abs(float(simple @ d)))) < angle else d
+
+
+def curvature_covariance(real, sim, jac, xy, basis) -> np.ndarray:
+    """(k, k): the fit's covariance in log coordinates from the curvature of the cost, within ``basis``
+    (k, q): (pi/2) s^2 B (B' X' X B)^-1 B', X the leveled Jacobian of every capture stacked and s the
+    residuals' RMS (the markers' scatter, with the degrees of freedom the planes and the fit took). pi/2
+    is the variance of an L1 fit against a least-squares one under Gaussian scatter."""
+    p = projector(xy)
+    x = np.concatenate([p @ jac[c] @ basis for c in range(len(jac))])
+    r = np.concatenate([p @ (real[c] - sim[c]) for c in range(len(jac))])
+    dof = max(len(r) - 3 * len(jac) - basis.shape[1], 1)
+    scatter = float(r @ r) / dof
+    return np.pi / 2 * scatter * basis @ np.linalg.pinv(x.T @ x) @ basis.T
+
+
 def complement(null: np.ndarray, k: int) -> np.ndarray:
     """(k, k - q): an orthonormal basis of the directions orthogonal to the null ones (k, q)."""
     if null.shape[1] == 0:
