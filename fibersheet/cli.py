@@ -225,7 +225,7 @@ def cmd_calibrate(args) -> int:
           f"{n}-voxel sheets to simulate, {sheets_estimate(sheets, n, device)}")
     summary = calibrate(args.out, captures, holdout, fit, bounds, args.spec, config, relax_config(args.max_steps),
                         device, resume=args.resume)
-    print(f"fitted values (1 sigma: {summary['uncertainty'].split(': ', 1)[1]}):")
+    print("fitted values, ± 1 sigma (calibration.json says how it is estimated):")
     for name, p in summary["fitted"].items():
         span = f"start {_value(p['start'])}, bounds {_value(p['bounds'][0])}..{_value(p['bounds'][1])}"
         if p["identifiable"]:

@@ -338,7 +338,7 @@ def _progress(progress, config: CalibrationConfig):
         if stage == "jacobian":
             tqdm.write(f"sensitivities at the best sheet: {len(state.null_checks)} direction(s) checked, "
                        f"{state.null.shape[1]} the markers cannot see")
-        elif stage == "polish":
+        elif stage == "polish" and state.polish:
             step = state.polish[-1]
             tqdm.write(f"chord step {len(state.polish)}: cost {step['cost']:.2%}"
                        f"{'' if step['accepted'] else ' (not kept)'}")
