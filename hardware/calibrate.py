@@ -43,6 +43,8 @@ from .sheet_params import make_parameters
 # many times a suspect is corrected and stepped again.
 NULL_STEP = math.log(2.0)
 NULL_ROUNDS = 3
+# The chord steps end when one gains less than this fraction of the cost.
+POLISH_GAIN = 1e-3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -128,6 +130,10 @@ def _start(problem: Problem, config: CalibrationConfig) -> CalibrationState:
     rng = np.random.default_rng(config.seed)
     opts = {"bounds": [0.0, 1.0], "popsize": config.population, "seed": np.nan, "randn": GeneratorNormal(rng),
             "verbose": -9, "verb_log": 0, "verb_disp": 0}
+    if len(problem.params) == 1:
+        # pycma 4.6 fails ("not yet initialized (dimension needed)") when it caps a 1-D search's step at the
+        # bounds' width; the bounds still hold every candidate without the cap.
+        opts["maxstd"] = np.inf
     es = cma.CMAEvolutionStrategy(problem.to_unit(problem.x0), config.sigma0, opts)
     C = len(problem.captures)
     state = CalibrationState("search", 0, es, problem.x0.copy(), float(problem.costs(before[None, :C])[0]),
@@ -247,6 +253,8 @@ def _polish_step(problem: Problem, state: CalibrationState, config: CalibrationC
     state.polish.append({"cost": cost, "accepted": accepted,
                          **{p.name: float(p.from_log(v)) for p, v in zip(problem.params, x)}})
     if accepted:
+        # A step that gains less than POLISH_GAIN of the cost has reached the noise: more would only wander.
+        state.polish_done = state.best_cost - cost < POLISH_GAIN * state.best_cost
         state.best_x, state.best_cost, state.best_sim = x, cost, sim
     else:  # the linearization did not hold that far: half this step is the most the next may take
         state.trust = 0.5 * float(np.max(np.abs(dx) / width))

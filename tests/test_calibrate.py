@@ -176,7 +176,7 @@ def test_the_modulus_scale_and_the_density_are_reported_not_identifiable(capture
 
 def test_a_killed_calibration_resumes_to_the_uninterrupted_result(captured, tmp_path, monkeypatch):
     folders, _ = captured
-    run = ["calibrate", str(folders["stripes"]), "--fit", "active_growth", "--population", "4",
+    run = ["calibrate", str(folders["stripes"]), "--fit", "active_growth", "--population", "2",
            "--generations", "2", "--seed", "3"]
     assert main(run + ["--out", str(tmp_path / "whole")]) == 0
     save = RunFolder.save
