@@ -254,3 +254,23 @@ def test_from_recordings_to_calibration_through_the_realsense_sdk(rs, tmp_path):
     assert entry["transfer_error_before"] == pytest.approx(report["transfer_error"], rel=1e-9)
     assert abs(summary["fitted"]["active_growth"]["value"] - 0.26) < 0.05 * 0.26
     assert entry["transfer_error_after"] < 0.5 * entry["transfer_error_before"]
+
+
+def test_a_capture_folder_holds_the_design_it_measured(tmp_path):
+    """Without the SDK too (.npz captures): design.json is the chosen design of the file, with its sheet."""
+    from hardware.pipeline import run_capture
+    from hardware.synthetic import render
+
+    design = DESIGNS["stripes"]
+    truth = simulate(design, spec=SPEC).top[0]
+    flat = np.where(np.isfinite(truth), 0.0, np.nan)
+    for name, top in (("base", flat), ("infl", truth)):
+        render(top, SPEC.voxel_size_m, noise_m=0.0, tilt_deg=(6.0, 4.0)).save_npz(tmp_path / f"{name}.npz")
+    best = tmp_path / "best.json"  # a run's best.json: two trials, the second the best
+    best.write_text(json.dumps({"best_trial": 1, "sheet": SPEC.to_dict(),
+                                "designs": [DESIGNS["saddle"].to_dict(), design.to_dict()]}))
+    run_capture(tmp_path / "capture", best, tmp_path / "base.npz", tmp_path / "infl.npz")
+    cap = read_capture_dir(tmp_path / "capture")
+    assert cap.pattern == design and cap.sheet == SPEC
+    assert json.loads((tmp_path / "capture" / "design.json").read_text())["name"] == "best.json design 1"
+    assert np.abs(cap.heights_m - marker_heights(truth)).max() < 0.0008
