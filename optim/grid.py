@@ -31,7 +31,7 @@ import numpy as np
 from sim import RelaxConfig, SheetSpec
 from sim.targets import NAMES, load_target
 
-from .run import CELL_FILE
+from .run import CELL_FILE, write_json
 
 METHODS = ("memetic", "ga", "cmaes", "afpo", "ppo", "ngopt")
 # Sheets per generation: the paper's 20 for its GA and the methods compared with it; the batched methods
@@ -180,12 +180,6 @@ def plan(out: Path, settings: GridSettings) -> list[Cell]:
                 cells.append(Cell(target=target, name=name, method=m, first_seed=0, seeds=settings.seeds,
                                   folder=out / name / m))
     return cells
-
-
-def write_json(path: Path, obj):
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
 
 
 def read_cell(cell: Cell) -> dict:

@@ -39,6 +39,8 @@ import numpy as np
 from sim import RelaxConfig, SheetSpec
 from sim.targets import alignment_for, scoring
 
+from .run import save_checkpoint as write_pickle
+from .run import write_json
 from .tb import ScalarWriter
 
 ALGOS = ("ppo", "sac")
@@ -189,9 +191,7 @@ def save_checkpoint(path: Path, model, venv, progress: dict):
              "action_space_rng": model.action_space.np_random.bit_generator.state,
              "last_episode_starts": model._last_episode_starts, "progress": progress,
              "replay_buffer": pickle.dumps(model.replay_buffer) if hasattr(model, "replay_buffer") else None}
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_bytes(pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
-    os.replace(tmp, path)
+    write_pickle(path, state)
 
 
 def load_checkpoint(path: Path, config: RLConfig, venv, policy_device: str):
@@ -227,12 +227,6 @@ def _tracker(progress: dict, spe: int, bar):
             return True
 
     return Tracker()
-
-
-def _write_json(path: Path, obj):
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
 
 
 def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face: int = 5,
@@ -272,7 +266,7 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
         env_target = TargetDistribution(spec=spec, fibers_per_face=fibers_per_face, pool_size=config.pool_size,
                                         relax=relax, device=device)
     out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / "config.json", meta)
+    write_json(out / "config.json", meta)
     from .policy import one_torch_thread
 
     designs, history, sheets = [], [], 0
@@ -283,12 +277,12 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
             designs.append(design)
             history += rows
             sheets += done
-    _write_json(out / "history.json", history)
+    write_json(out / "history.json", history)
     best = int(np.argmin([d["error"] for d in designs]))
     summary = {"method": config.algo, "best_trial": best, "best_error": designs[best]["error"],
                "evaluations": sheets, "designs": designs, "align": align,
                "sheet": spec.to_dict()}
-    _write_json(out / "best.json", summary)
+    write_json(out / "best.json", summary)
     return summary
 
 

@@ -132,7 +132,8 @@ def read_config(run: Path) -> dict:
     return config
 
 
-def _write_json(path: Path, obj):
+def write_json(path: Path, obj):
+    """obj as JSON, replaced atomically (a kill leaves the old file or the new one)."""
     tmp = path.with_name(path.name + ".partial")
     tmp.write_text(json.dumps(obj, indent=1))
     os.replace(tmp, path)
@@ -174,8 +175,8 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
     evaluator = Evaluator(target_map, spec, relax, device, align=align)
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
-        _write_json(out / "config.json", settings)
-    _write_json(out / "status.json", {"state": "running", "note": "interrupted runs continue with --resume"})
+        write_json(out / "config.json", settings)
+    write_json(out / "status.json", {"state": "running", "note": "interrupted runs continue with --resume"})
     writer = ScalarWriter(out / "tb")
 
     def log(state):
@@ -196,7 +197,7 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
         timing.append(row)
         writer.add_scalar("time/generation_s", row["wall_s"], generation)
         writer.add_scalar("time/simulator_s", row["sim_s"], generation)
-        _write_json(timing_path, timing)
+        write_json(timing_path, timing)
 
     started = time.perf_counter()
     if resume:
@@ -229,12 +230,12 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
             bar.set_postfix(best=f"{best_error():.2%}")
     writer.close()
     summary = write_results(out, state, target_map, spec, ga, method, align)
-    _write_json(out / "status.json", {"state": "complete", "generations": ga.generations})
+    write_json(out / "status.json", {"state": "complete", "generations": ga.generations})
     return summary
 
 
 def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method, align=None) -> dict:
-    _write_json(out / "history.json", state.history)
+    write_json(out / "history.json", state.history)
     with open(out / "history.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(state.history[0]))
         w.writeheader()
@@ -256,7 +257,7 @@ def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method, ali
     front = getattr(method, "front", lambda s: None)(state)
     if front is not None:
         summary["pareto_fronts"] = front
-    _write_json(out / "best.json", summary)
+    write_json(out / "best.json", summary)
     tops = np.stack([b["top"] for b in best])
     np.savez_compressed(out / "best_heights.npz", target=target_map, heights=tops,
                         errors=np.array([d["error"] for d in designs]))
