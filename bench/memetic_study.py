@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import os
 import sys
 import time
 from pathlib import Path
@@ -52,6 +54,8 @@ def main():
     ap.add_argument("--diameter", type=int, default=50)
     ap.add_argument("--variants", default='{"default": {}}')
     ap.add_argument("--checkpoints", default="240,1200,2400")
+    ap.add_argument("--workers", type=int, default=-1,
+                    help="processes for the searches' own work (default: the cores less two; 0 or 1: in-process)")
     args = ap.parse_args()
     spec = SheetSpec(diameter_voxels=args.diameter)
     relax = RelaxConfig()
@@ -65,69 +69,165 @@ def main():
         targets += [(name, top, int(k), "literal", s) for s in range(args.named_seeds)]
     for vname, fields in variants.items():
         fields = dict(fields)
-        only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only
+        only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
+        seeds = fields.pop("seeds", args.named_seeds)  # on fewer seeds of the named targets,
+        budget = fields.pop("budget", args.budget)  # and with a budget of its own
         for label, target, k, align, seed in targets:
-            if not label.startswith(only):
+            if not label.startswith(only) or seed >= seeds:
                 continue
             config = MemeticConfig(fibers_per_face=k, trials=1, seed=seed, generations=10**6, **fields)
-            evaluator = Evaluator(target, spec, relax, args.device, align=None if align else "plane")
-            searches.append({"variant": vname, "target": label, "seed": seed, "method": Memetic(config),
-                             "evaluator": evaluator, "state": None})
+            searches.append({"variant": vname, "target": label, "seed": seed, "config": config, "budget": budget,
+                             "top": target, "align": None if align else "plane"})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
+    workers = min(args.workers if args.workers >= 0 else max(1, (os.cpu_count() or 2) - 2), len(searches))
+    groups = start_groups(searches, workers, spec.diameter_voxels)
     t0 = time.perf_counter()
     timing = {"sim_s": 0.0}  # the simulator's share of the wall; the rest is the searches' own work
     generation = 0
     while True:
-        live = [s for s in searches if s["state"] is None or
-                s["state"].evaluations + s["method"].new_per_generation <= args.budget]
-        if not live:
+        batches = [kids for g in groups for kids in g.propose()]  # None: a search whose budget is spent
+        if all(kids is None for kids in batches):
             break
-        batches = []
-        for s in live:
-            if s["state"] is None:  # start: an empty state whose first proposal is the initial generation
-                s["state"] = s["method"].start_state(s["evaluator"])
-            batches.append(s["method"].propose(s["state"], s["evaluator"]))
         # Searches may differ in fibers per face, so the batch is built from patterns, not one genome array.
-        patterns = [genome_to_pattern(g) for kids in batches for g in kids]
+        patterns = [genome_to_pattern(g) for kids in batches if kids is not None for g in kids]
         t1 = time.perf_counter()
         result = simulate(patterns, spec=spec, config=relax, device=args.device)
         timing["sim_s"] += time.perf_counter() - t1
-        at = 0
-        for s, kids in zip(live, batches):
+        at, parts = 0, []
+        for kids in batches:
+            if kids is None:
+                parts.append(None)
+                continue
             part = slice(at, at + len(kids))
             at += len(kids)
-            scores = s["evaluator"].score(result.top[part], result.converged[part], result.diverged[part])
-            s["method"].absorb(s["state"], scores, spec.diameter_voxels)
+            parts.append((result.top[part], result.converged[part], result.diverged[part]))
+        for g in groups:
+            g.absorb(parts[:len(g)])
+            parts = parts[len(g):]
         generation += 1
         print(f"generation {generation}: {len(patterns)} sheets, {time.perf_counter() - t0:.0f} s", flush=True)
         if generation % 10 == 0:  # a machine taken back mid-study still leaves the results so far
-            write(args, variants, searches, checkpoints, time.perf_counter() - t0, timing)
-    rows = write(args, variants, searches, checkpoints, time.perf_counter() - t0, timing)
+            write(args, variants, searches, groups, checkpoints, time.perf_counter() - t0, timing)
+    rows = write(args, variants, searches, groups, checkpoints, time.perf_counter() - t0, timing)
+    for g in groups:
+        g.close()
     wall = time.perf_counter() - t0
     print(f"{'variant':<14} {'targets':<14} " + " ".join(f"{b:>8}" for b in checkpoints))
     for vname in variants:
         for group in ("reachable", *[t for t in dict.fromkeys(r["target"] for r in rows) if "reachable" not in t]):
             sel = [r for r in rows if r["variant"] == vname and r["target"].startswith(group)]
             if sel:
-                means = [np.mean([r["error_at"][str(b)] for r in sel]) for b in checkpoints]
-                print(f"{vname:<14} {group:<14} " + " ".join(f"{m:8.2%}" for m in means))
+                # A checkpoint before a search's first generation has no error yet.
+                means = [[r["error_at"][str(b)] for r in sel if r["error_at"][str(b)] is not None]
+                         for b in checkpoints]
+                print(f"{vname:<14} {group:<14} " + " ".join(f"{np.mean(m):8.2%}" if m else f"{'-':>8}"
+                                                             for m in means))
     print(f"wall {wall:.0f} s (simulator {timing['sim_s']:.0f} s), {len(searches)} searches")
 
 
-def write(args, variants, searches, checkpoints, wall, timing) -> list[dict]:
+def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[dict]:
     """OUT/memetic_study.json with each search's best error at the checkpoints reached so far."""
     rows = []
-    for s in searches:
-        history = s["state"].history
+    for s, (history, best, evaluations, genome) in zip(searches, [r for g in groups for r in g.results()]):
         at = {str(b): min([r["best_error"] for r in history if r["evaluations"] <= b], default=None)
               for b in checkpoints}
         rows.append({"variant": s["variant"], "target": s["target"], "seed": s["seed"], "error_at": at,
-                     "best_error": float(s["state"].best_errors[0]), "evaluations": s["state"].evaluations})
+                     "best_error": best, "evaluations": evaluations, "best_genome": genome,
+                     "curve": [[r["evaluations"], r["best_error"]] for r in history]})
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "memetic_study.json").write_text(json.dumps(
         {"device": args.device, "budget": args.budget, "diameter": args.diameter, "variants": variants,
-         "reachable_seed": args.reachable_seed, "wall_s": wall, **timing, "rows": rows}, indent=1))
+         "reachable_seed": args.reachable_seed, "wall_s": wall, "workers": len(groups), **timing, "rows": rows},
+        indent=1))
     return rows
+
+
+class Group:
+    """Some of the study's searches, stepped together: propose, then absorb their simulated sheets."""
+
+    def __init__(self, searches: list[dict], n: int):
+        spec = SheetSpec(diameter_voxels=n)
+        self.n = n
+        self.budgets = [s["budget"] for s in searches]
+        self.items = [(Memetic(s["config"]), Evaluator(s["top"], spec, align=s["align"])) for s in searches]
+        self.states = [m.start_state(e) for m, e in self.items]
+
+    def __len__(self):
+        return len(self.items)
+
+    def propose(self) -> list:
+        """Each search's next designs, or None once another generation would pass the budget."""
+        return [m.propose(st, e) if st.evaluations + m.new_per_generation <= budget else None
+                for (m, e), st, budget in zip(self.items, self.states, self.budgets)]
+
+    def absorb(self, parts: list):
+        """parts: per search, None or its sheets' (tops, converged, diverged)."""
+        for (m, e), st, part in zip(self.items, self.states, parts):
+            if part is not None:
+                m.absorb(st, e.score(*part), self.n)
+
+    def results(self) -> list:
+        return [(st.history, float(st.best_errors[0]), st.evaluations, st.best_genomes[0].tolist())
+                for st in self.states]
+
+    def close(self):
+        pass
+
+
+def serve(conn, searches, n):
+    """A worker process: owns a Group and answers the main process's calls on conn."""
+    group = Group(searches, n)
+    while True:
+        name, arg = conn.recv()
+        if name == "close":
+            return
+        conn.send(getattr(group, name)(*arg))
+
+
+class Remote:
+    """A Group in a worker process, so the searches' host work (the surrogate above all) runs in parallel
+    while the main process keeps the GPU."""
+
+    def __init__(self, context, searches, n):
+        self.size = len(searches)
+        self.conn, theirs = context.Pipe()
+        self.process = context.Process(target=serve, args=(theirs, searches, n), daemon=True)
+        self.process.start()
+
+    def __len__(self):
+        return self.size
+
+    def call(self, name, *arg):
+        self.conn.send((name, arg))
+        return self.conn.recv()
+
+    def propose(self):
+        return self.call("propose")
+
+    def absorb(self, parts):
+        self.conn.send(("absorb", (parts,)))
+        self.conn.recv()
+
+    def results(self):
+        return self.call("results")
+
+    def close(self):
+        self.conn.send(("close", ()))
+        self.process.join()
+
+
+def start_groups(searches, workers, n) -> list:
+    """One in-process Group for workers <= 1, else one worker process per share of the searches."""
+    if workers <= 1:
+        return [Group(searches, n)]
+    context = multiprocessing.get_context("spawn")
+    # Contiguous shares keep the rows in the searches' order.
+    shares, at = [], 0
+    for i in range(workers):
+        size = len(searches) // workers + (i < len(searches) % workers)
+        shares.append(searches[at:at + size])
+        at += size
+    return [Remote(context, share, n) for share in shares]
 
 
 if __name__ == "__main__":
