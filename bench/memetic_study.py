@@ -61,8 +61,8 @@ def main():
     relax = RelaxConfig()
     variants = json.loads(args.variants)
     searches = []  # (variant, target label, seed, method, evaluator)
-    targets = [(f"reachable{i}", t, 5, "literal" if args.reachable_literal else None, 0) for i, t in
-               enumerate(reachable(args.reachable, args.reachable_seed, 5, spec, args.device))]
+    made = reachable(args.reachable, args.reachable_seed, 5, spec, args.device) if args.reachable else []
+    targets = [(f"reachable{i}", t, 5, "literal" if args.reachable_literal else None, 0) for i, t in enumerate(made)]
     for item in filter(None, args.named.split(",")):
         name, k = item.split(":")
         top = load_target(name, spec, relax, args.device)
@@ -106,7 +106,7 @@ def main():
             parts = parts[len(g):]
         generation += 1
         print(f"generation {generation}: {len(patterns)} sheets, {time.perf_counter() - t0:.0f} s", flush=True)
-        if generation % 10 == 0:  # a machine taken back mid-study still leaves the results so far
+        if generation % 5 == 0:  # a machine taken back mid-study still leaves the results so far
             write(args, variants, searches, groups, checkpoints, time.perf_counter() - t0, timing)
     rows = write(args, variants, searches, groups, checkpoints, time.perf_counter() - t0, timing)
     for g in groups:
@@ -216,6 +216,9 @@ class Remote:
         self.process.join()
 
 
+BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def start_groups(searches, workers, n) -> list:
     """One in-process Group for workers <= 1, else one worker process per share of the searches."""
     if workers <= 1:
@@ -227,7 +230,17 @@ def start_groups(searches, workers, n) -> list:
         size = len(searches) // workers + (i < len(searches) % workers)
         shares.append(searches[at:at + size])
         at += size
-    return [Remote(context, share, n) for share in shares]
+    # One BLAS thread per worker: a worker per core, each with a thread per core, thrashed (measured on 16 cores).
+    threads = {k: os.environ.get(k) for k in BLAS_THREADS}
+    os.environ.update({k: "1" for k in BLAS_THREADS})
+    try:
+        return [Remote(context, share, n) for share in shares]
+    finally:
+        for k, v in threads.items():
+            if v is None:
+                os.environ.pop(k)
+            else:
+                os.environ[k] = v
 
 
 if __name__ == "__main__":
