@@ -118,11 +118,29 @@ def ablation(args, spec: SheetSpec, folder: Path) -> dict:
             card = json.loads((folder / name / "model_seed0.card.json").read_text())
             rows[name] = {"config": config.to_dict(), "wall_s": time.perf_counter() - t0,
                           "sheets": card["sheets_seen"]["training"], "validation_error": float(np.mean(errors)),
+                          "validation_errors": errors,
                           "held_out_error": card["evaluation"]["summary"]["mean_error"]}
             print(f"{name}: validation one-shot {rows[name]['validation_error']:.2%} after {rows[name]['sheets']} "
                   f"sheets in {rows[name]['wall_s']:.0f} s", flush=True)
+    best, why = pick(rows)
+    return {"rows": rows, "kept": best, "why": why, "validation_targets": args.validation}
+
+
+DEFAULT = "final-box"  # the most episodes per sheet: one simulation an episode
+
+
+def pick(rows: dict) -> tuple[str, str]:
+    """The configuration with the lowest validation error, if it beats the default by more than twice the
+    standard error of their paired difference over the validation targets; else the default, which sees ten
+    times the episodes of a delta-reward run for the same sheets."""
     best = min(rows, key=lambda r: rows[r]["validation_error"])
-    return {"rows": rows, "kept": best, "validation_targets": args.validation}
+    if best == DEFAULT:
+        return best, "lowest validation error"
+    diff = np.asarray(rows[DEFAULT]["validation_errors"]) - np.asarray(rows[best]["validation_errors"])
+    se = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("inf")
+    if diff.mean() > 2 * se:
+        return best, f"beats {DEFAULT} by {diff.mean():.2%} (2 standard errors: {2 * se:.2%})"
+    return DEFAULT, f"{best} was lower by {diff.mean():.2%}, within 2 standard errors ({2 * se:.2%}): kept {DEFAULT}"
 
 
 def pack_logs(folder: Path, path: Path):
@@ -328,7 +346,8 @@ def main():
     print(f"rank check ({r['designs']} designs, {r['diameters'][0]} vs {r['diameters'][1]} voxels): Spearman "
           f"saddle {r['saddle']['spearman']:.2f}, monkey saddle {r['monkey_saddle']['spearman']:.2f}")
     print("ablation (validation one-shot error): " + ", ".join(
-        f"{k} {v['validation_error']:.2%}" for k, v in parts["ablation"]["rows"].items()) + f"; kept {kept}")
+        f"{k} {v['validation_error']:.2%}" for k, v in parts["ablation"]["rows"].items())
+        + f"; kept {kept} ({parts['ablation'].get('why', '')})")
     text = table(study, args)
     (args.out / "table.md").write_text(text + "\n")
     print(text)
