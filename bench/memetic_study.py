@@ -63,10 +63,13 @@ def main():
     searches = []  # (variant, target label, seed, method, evaluator)
     made = reachable(args.reachable, args.reachable_seed, 5, spec, args.device) if args.reachable else []
     targets = [(f"reachable{i}", t, 5, "literal" if args.reachable_literal else None, 0) for i, t in enumerate(made)]
-    for item in filter(None, args.named.split(",")):
-        name, k = item.split(":")
+    named = [item.split(":") for item in filter(None, args.named.split(","))]
+    names = [name for name, _ in named]
+    for name, k in named:
         top = load_target(name, spec, relax, args.device)
-        targets += [(name, top, int(k), "literal", s) for s in range(args.named_seeds)]
+        # One name with several fiber counts (monkey_saddle:7,monkey_saddle:10) gets the count in its label.
+        label = f"{name}-k{k}" if names.count(name) > 1 else name
+        targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
     for vname, fields in variants.items():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
