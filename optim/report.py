@@ -23,8 +23,8 @@ PAPER_RANDOM = {5: 17.98, 7: 16.33}
 # The best error any method has reached on the paper's 50-voxel sheet with the paper's fiber counts, and
 # with how many sheets (bench/NOTES.md, "Design quality"): an upper bound on what this physics allows.
 FLOOR = {
-    "saddle": {"error": 0.0313, "how": "memetic search, best of 5 seeds x 2,400 sheets"},
-    "monkey_saddle": {"error": 0.3959, "how": "memetic search, best of 7 runs of 2,400 sheets"},
+    "saddle": {"error": 0.0300, "how": "screened memetic search, best of 5 seeds x 2,400 sheets"},
+    "monkey_saddle": {"error": 0.3613, "how": "screened memetic search, best of 5 seeds x 2,400 sheets"},
 }
 
 
