@@ -60,7 +60,7 @@ def main():
     spec = SheetSpec(diameter_voxels=args.diameter)
     relax = RelaxConfig()
     variants = json.loads(args.variants)
-    searches = []  # (variant, target label, seed, method, evaluator)
+    searches = []  # {"variant", "target" (its label), "seed", "config", "budget", "top", "align"}
     made = reachable(args.reachable, args.reachable_seed, 5, spec, args.device) if args.reachable else []
     targets = [(f"reachable{i}", t, 5, "literal" if args.reachable_literal else None, 0) for i, t in enumerate(made)]
     named = [item.split(":") for item in filter(None, args.named.split(","))]
@@ -88,7 +88,7 @@ def main():
     timing = {"sim_s": 0.0}  # the simulator's share of the wall; the rest is the searches' own work
     generation = 0
     while True:
-        batches = [kids for g in groups for kids in g.propose()]  # None: a search whose budget is spent
+        batches = [kids for got in call_all(groups, "propose") for kids in got]  # None: its budget is spent
         if all(kids is None for kids in batches):
             break
         # Searches may differ in fibers per face, so the batch is built from patterns, not one genome array.
@@ -104,9 +104,11 @@ def main():
             part = slice(at, at + len(kids))
             at += len(kids)
             parts.append((result.top[part], result.converged[part], result.diverged[part]))
+        shares = []
         for g in groups:
-            g.absorb(parts[:len(g)])
+            shares.append((parts[:len(g)],))
             parts = parts[len(g):]
+        call_all(groups, "absorb", shares)
         generation += 1
         print(f"generation {generation}: {len(patterns)} sheets, {time.perf_counter() - t0:.0f} s", flush=True)
         if generation % 5 == 0:  # a machine taken back mid-study still leaves the results so far
@@ -131,7 +133,8 @@ def main():
 def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[dict]:
     """OUT/memetic_study.json with each search's best error at the checkpoints reached so far."""
     rows = []
-    for s, (history, best, evaluations, genome) in zip(searches, [r for g in groups for r in g.results()]):
+    results = [r for got in call_all(groups, "results") for r in got]
+    for s, (history, best, evaluations, genome) in zip(searches, results):
         at = {str(b): min([r["best_error"] for r in history if r["evaluations"] <= b], default=None)
               for b in checkpoints}
         rows.append({"variant": s["variant"], "target": s["target"], "seed": s["seed"], "error_at": at,
@@ -200,23 +203,19 @@ class Remote:
     def __len__(self):
         return self.size
 
-    def call(self, name, *arg):
-        self.conn.send((name, arg))
-        return self.conn.recv()
-
-    def propose(self):
-        return self.call("propose")
-
-    def absorb(self, parts):
-        self.conn.send(("absorb", (parts,)))
-        self.conn.recv()
-
-    def results(self):
-        return self.call("results")
-
     def close(self):
         self.conn.send(("close", ()))
         self.process.join()
+
+
+def call_all(groups: list, name: str, args: list | None = None) -> list:
+    """Each group's ``name(*args[i])``: every worker is asked before any answer is awaited, so they work at
+    once (an in-process Group works while they do)."""
+    args = args or [()] * len(groups)
+    for g, a in zip(groups, args):
+        if isinstance(g, Remote):
+            g.conn.send((name, a))
+    return [g.conn.recv() if isinstance(g, Remote) else getattr(g, name)(*a) for g, a in zip(groups, args)]
 
 
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -233,7 +232,7 @@ def start_groups(searches, workers, n) -> list:
         size = len(searches) // workers + (i < len(searches) % workers)
         shares.append(searches[at:at + size])
         at += size
-    # One BLAS thread per worker: a worker per core, each with a thread per core, thrashed (measured on 16 cores).
+    # One BLAS thread per worker: the workers already take a core each.
     threads = {k: os.environ.get(k) for k in BLAS_THREADS}
     os.environ.update({k: "1" for k in BLAS_THREADS})
     try:
