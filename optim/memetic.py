@@ -31,11 +31,11 @@ from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from sim.fibers import fiber_mask
 from sim.grid import disc_mask
-from sim.metrics import simulation_error
+from sim.metrics import plane_basis, simulation_error
 
 from .evaluate import Evaluator
 from .ga import SearchConfig, kept_best, record_history, trial_rngs
-from .surrogate import ShapeModel, bond_features, disc_heights, full_tops
+from .surrogate import ShapeModel, bond_features, disc_heights, fiber_features, full_tops
 
 MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop", "face", "cross", "add", "add_axis",
          "remove")
@@ -48,6 +48,13 @@ FLOOR = 0.02  # no move's probability falls below this share
 # from the candidates it ranks low, so its blind spots still get simulated.
 MEMORY = 384
 EXPLORE = 0.25
+# Swaps: each generation the surrogate scores every one-fiber replacement from a fresh catalog of SWAP_FIBERS
+# fibers in the best pool designs, its error read at SWAP_OUTPUTS disc voxels at most; the best SWAP_GREEDY
+# first swaps are carried on greedily, a fiber at a time, to SWAP_DEPTH swaps.
+SWAP_FIBERS = 1024
+SWAP_OUTPUTS = 1200
+SWAP_GREEDY = 4
+SWAP_DEPTH = 3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,14 +63,17 @@ class MemeticConfig(SearchConfig):
     pool's size; patience: generations without a new best before the pool restarts; polish: the share of
     each generation spent on the best design's untried one-voxel neighbours; screen: candidates drawn per
     sheet simulated, of which a surrogate fitted to the trial's simulated sheets picks the ones to simulate
-    (1: none, every drawn child is simulated)."""
+    (1: none, every drawn child is simulated); swap: the share of the candidates that are the best pool
+    designs with one or two fibers replaced by those the surrogate predicts best, from a fresh catalog of
+    fibers (only with screening, once the surrogate has data)."""
 
     population: int = 48
     generations: int = 50
     elites: int | None = None  # default: 6, or the population if it is smaller
     patience: int = 12
-    polish: float = 0.5
+    polish: float = 0.25
     screen: int = 4
+    swap: float = 0.5
 
     def __post_init__(self):
         super().__post_init__()
@@ -77,6 +87,8 @@ class MemeticConfig(SearchConfig):
             raise ValueError(f"polish must be a fraction in [0, 1], got {self.polish!r}")
         if not isinstance(self.screen, int) or self.screen < 1:
             raise ValueError(f"screen must be a positive integer (1: no screening), got {self.screen!r}")
+        if not 0 <= self.swap <= 1 - self.polish:
+            raise ValueError(f"swap must be a fraction in [0, 1 - polish] ({1 - self.polish:g}), got {self.swap!r}")
 
 
 def design_key(genome: np.ndarray, n: int) -> bytes:
@@ -335,6 +347,59 @@ def neighbours(genome: np.ndarray, n: int) -> np.ndarray:
     return np.stack(out)
 
 
+def swap_catalog(rng: np.random.Generator, n: int, size: int) -> np.ndarray:
+    """(size, 4) candidate fibers: half drawn as the paper draws them, half rows and columns, and the
+    inert fiber (a swap to it drops a fiber) where the grid has one."""
+    half = size // 2
+    fibers = np.concatenate([rng.integers(0, n, size=(half, 4)), [axis_fiber(rng, n) for _ in range(size - half)]])
+    inert = inert_fiber(n)
+    if inert is not None:
+        fibers[0] = inert
+    return fibers.astype(np.int64)
+
+
+def swap_children(model: ShapeModel, genome: np.ndarray, residual: np.ndarray, fibers: np.ndarray,
+                  phi: np.ndarray, outputs: np.ndarray, flatten, n: int, count: int) -> list[np.ndarray]:
+    """Up to ``count`` children of ``genome`` (2, k, 4), each with one fiber replaced by one of ``fibers``
+    (C, 4), whose features on one face are ``phi`` (C, b): the replacements the linear model predicts
+    closest to the target, after the best SWAP_GREEDY of them carried on greedily to SWAP_DEPTH
+    replacements (each child of a chain given). ``residual`` (q',) is the parent's simulated heights less
+    the target's at the disc voxels ``outputs``, metres; ``flatten`` removes from heights (..., q') what
+    the error ignores (a plane, for aligned targets; nothing, for the literal Eq. 1)."""
+    b = phi.shape[1]
+    block = [slice(f * b, (f + 1) * b) for f in range(2)]
+    gain = np.stack([flatten(model.change(phi, block[f], outputs)) for f in range(2)]).astype(np.float32)
+    lose = np.stack([flatten(model.change(fiber_features(genome[f], n), block[f], outputs))
+                     for f in range(2)]).astype(np.float32)  # (2, k, q')
+    residual = flatten(residual).astype(np.float32)
+
+    def scores(r):
+        """(2, k, C): the predicted L1 miss of each (face, slot, catalog fiber) replacement from residual r."""
+        base = r[None, None, :] - lose  # (2, k, q')
+        return np.abs(base[:, :, None, :] + gain[:, None, :, :]).sum(axis=-1)
+
+    first = scores(residual)
+    order = np.argsort(first, axis=None, kind="stable")[:count]
+    picks = [np.unravel_index(int(i), first.shape) for i in order]
+    children = []
+    for f, s, c in picks[:SWAP_GREEDY]:
+        child, r, done = genome.copy(), residual - lose[f, s] + gain[f, c], np.zeros(first.shape[:2], bool)
+        child[f, s], done[f, s] = fibers[c], True
+        for _ in range(SWAP_DEPTH - 1):
+            more = scores(r)
+            more[done] = np.inf  # each further swap replaces another fiber
+            g, t, d = np.unravel_index(int(np.argmin(more)), more.shape)
+            child = child.copy()
+            child[g, t], done[g, t] = fibers[d], True
+            r = r - lose[g, t] + gain[g, d]
+            children.append(child)
+    for f, s, c in picks:
+        child = genome.copy()
+        child[f, s] = fibers[c]
+        children.append(child)
+    return children
+
+
 @dataclass
 class MemeticState:
     """Per trial (T): the pool (T, m, 2, k, 4) with errors (T, m) and tops (T, m, n, n); the best so far;
@@ -399,8 +464,9 @@ class Memetic:
             return rng.integers(0, n, size=(2, k, 4))
         return prior_design(rng, k, n) if u < 2 / 3 else guided_design(rng, flat, k, n)
 
-    def _children(self, t, state, evaluator, count):
-        """count new designs for trial t and, for each, its parent (-1: fresh) and the moves used."""
+    def _children(self, t, state, evaluator, count, model=None):
+        """count new designs for trial t and, for each, its parent (-1: fresh) and the moves used; ``model``,
+        the trial's surrogate, proposes the swaps."""
         c, rng, memo = self.config, state.rngs[t], state.memo[t]
         n, voxel = evaluator.spec.diameter_voxels, evaluator.spec.voxel_size_m
         flat = curvature_need(evaluator.target, None, voxel)
@@ -408,9 +474,9 @@ class Memetic:
         order = np.argsort(errors, kind="stable")
         weights = self._weights(state.successes[t], state.uses[t])
         guides = {}
-        kids, parents, moves, seen = [], [], [], set()
+        kids, parents, moves, swaps, seen = [], [], [], [], set()
 
-        def take(child, parent, used) -> bool:
+        def take(child, parent, used, swap=False) -> bool:
             """Add the child unless its sheet was simulated already or is in this generation."""
             key = design_key(child, n)
             if key in memo or key in seen:
@@ -419,6 +485,7 @@ class Memetic:
             kids.append(child)
             parents.append(parent)
             moves.append(used)
+            swaps.append(swap)
             return True
 
         if state.generation < 0 and self.initial is not None:
@@ -432,6 +499,8 @@ class Memetic:
                 if len(kids) >= int(c.polish * count):
                     break
                 take(child, best, [])
+            if model is not None and c.swap > 0:
+                self._swaps(t, state, evaluator, model, order, int(c.swap * count), take)
         while len(kids) < count:
             for _ in range(100):
                 if len(pool) == 0:
@@ -451,7 +520,38 @@ class Memetic:
                     break
             else:  # a pool whose every neighbour was simulated already: a fresh design instead
                 take(self._fresh(rng, flat, n), -1, [])
-        return np.stack(kids), parents, moves
+        return np.stack(kids), parents, moves, np.array(swaps)
+
+    def _swaps(self, t, state, evaluator, model, order, quota, take):
+        """Offer ``take`` up to ``quota`` swap children: half of the best pool design, the rest of the next
+        two."""
+        n, rng = evaluator.spec.diameter_voxels, state.rngs[t]
+        fibers = swap_catalog(rng, n, SWAP_FIBERS)
+        phi = fiber_features(fibers, n)
+        disc = disc_mask(n)
+        q = int(disc.sum())
+        outputs = np.linspace(0, q - 1, min(q, SWAP_OUTPUTS)).astype(int)
+        target = evaluator.target[disc][outputs]
+        if evaluator.align == "plane":
+            basis, _ = np.linalg.qr(plane_basis(n, disc)[outputs])
+            flatten = lambda v: v - (v @ basis) @ basis.T  # noqa: E731
+        else:
+            flatten = lambda v: v  # noqa: E731
+        parents = [int(j) for j in order[:3]]
+        shares = [quota - quota // 2] + [quota // 2 // max(len(parents) - 1, 1)] * (len(parents) - 1)
+        for j, share in zip(parents, shares):
+            genome = state.pool[t][j]
+            # The parent's own fibers moved by a voxel join the catalog, so that a swap pair can be a
+            # one-voxel fix and a second change together.
+            local = np.unique(neighbours(genome, n).reshape(-1, 4), axis=0)
+            pool_fibers, pool_phi = np.concatenate([fibers, local]), np.concatenate([phi, fiber_features(local, n)])
+            residual = state.pool_tops[t][j][disc][outputs] - target
+            given = 0
+            for child in swap_children(model, genome, residual, pool_fibers, pool_phi, outputs, flatten, n,
+                                       2 * share):
+                if given >= share:
+                    break
+                given += take(child, j, [], swap=True)
 
     def start(self, evaluator: Evaluator) -> MemeticState:
         return self.step(self.start_state(evaluator), evaluator)
@@ -484,21 +584,23 @@ class Memetic:
         for t in range(c.trials):
             data = state.data[t]
             screening = c.screen > 1 and len(state.pool[t]) and data is not None and len(data[0]) >= 2 * c.population
-            kids, parents, moves = self._children(t, state, evaluator, c.screen * c.population if screening
-                                                  else c.population)
+            model = ShapeModel(*data) if screening else None
+            kids, parents, moves, swaps = self._children(t, state, evaluator, c.screen * c.population if screening
+                                                         else c.population, model)
             features = bond_features(kids, n) if c.screen > 1 else None
             if screening:
-                pick = self._screen(t, state, evaluator, kids, parents, features)
+                pick = self._screen(t, state, evaluator, model, kids, parents, features, swaps)
                 kids, features = kids[pick], features[pick]
                 parents, moves = [parents[i] for i in pick], [moves[i] for i in pick]
             state.pending.append((kids, parents, moves, features))
         return np.concatenate([kids for kids, *_ in state.pending])
 
-    def _screen(self, t, state, evaluator, kids, parents, features) -> np.ndarray:
-        """Indices of the population candidates to simulate: the surrogate's best, and EXPLORE of them
-        drawn from the rest."""
+    def _screen(self, t, state, evaluator, model, kids, parents, features, swaps) -> np.ndarray:
+        """Indices of the population candidates to simulate: the swap share of the generation from the swap
+        candidates, by the surrogate; the rest from the other candidates, the surrogate's best and EXPLORE of
+        them drawn from the others. The swaps were chosen by the same model, so their predictions are
+        biased low: ranked among the others they would crowd out the one-voxel fixes near a good design."""
         c, n = self.config, evaluator.spec.diameter_voxels
-        model = ShapeModel(*state.data[t])
         heights = model.predict(features)
         parents = np.array(parents)
         have = parents >= 0
@@ -509,9 +611,13 @@ class Memetic:
             heights[have] += offset[parents[have]]
         errors = simulation_error(full_tops(heights, n), evaluator.target, align=evaluator.align)
         order = np.argsort(errors, kind="stable")
-        trusted = int(round((1 - EXPLORE) * c.population))
-        rest = state.rngs[t].choice(order[trusted:], size=c.population - trusted, replace=False)
-        return np.sort(np.concatenate([order[:trusted], rest]))
+        ranked = order[swaps[order]]
+        own = ranked[:int(round(c.swap * c.population))]
+        order = np.concatenate([order[~swaps[order]], ranked[len(own):]])  # leftover swaps only if others run out
+        count = c.population - len(own)
+        trusted = int(round((1 - EXPLORE) * count))
+        rest = state.rngs[t].choice(order[trusted:], size=count - trusted, replace=False)
+        return np.sort(np.concatenate([own, order[:trusted], rest]))
 
     def absorb(self, state: MemeticState, scores, n: int) -> MemeticState:
         c = self.config

@@ -30,7 +30,19 @@ def bond_features(genomes: np.ndarray, n: int) -> np.ndarray:
         for face in range(2):
             for fiber in genome[face]:
                 masks[i, face] |= fiber_mask(fiber, n)
-    bonds = np.zeros((len(genomes), 2, 2, n, n), np.float32)
+    return pooled_bonds(masks)
+
+
+def fiber_features(fibers: np.ndarray, n: int) -> np.ndarray:
+    """float32 (C, p / 2): the features one face would have with only each fiber (C, 4) on it."""
+    masks = np.stack([fiber_mask(fiber, n) for fiber in np.asarray(fibers)])[:, None]
+    return pooled_bonds(masks)
+
+
+def pooled_bonds(masks: np.ndarray) -> np.ndarray:
+    """float32 (M, F * 2 * c * c): the bonds of fiber masks (M, F, n, n) bool, blurred and pooled to c cells."""
+    count, faces, n = masks.shape[0], masks.shape[1], masks.shape[-1]
+    bonds = np.zeros((count, faces, 2, n, n), np.float32)
     bonds[:, :, 0, :-1, :] = masks[:, :, :-1, :] & masks[:, :, 1:, :]
     bonds[:, :, 1, :, :-1] = masks[:, :, :, :-1] & masks[:, :, :, 1:]
     bonds = gaussian_filter(bonds, sigma=(0, 0, 0, 1.0, 1.0), mode="constant")
@@ -38,7 +50,7 @@ def bond_features(genomes: np.ndarray, n: int) -> np.ndarray:
     pad = (-n) % f
     bonds = np.pad(bonds, [(0, 0)] * 3 + [(0, pad), (0, pad)])
     m = (n + pad) // f
-    return bonds.reshape(len(genomes), 2, 2, m, f, m, f).mean(axis=(4, 6)).reshape(len(genomes), -1)
+    return bonds.reshape(count, faces, 2, m, f, m, f).mean(axis=(4, 6)).reshape(count, -1)
 
 
 class ShapeModel:
@@ -70,6 +82,12 @@ class ShapeModel:
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Heights (M, q) for features (M, p)."""
         return self.y_mean + ((np.asarray(x, np.float64) - self.x_mean) @ self.xc.T) @ self.alpha
+
+    def change(self, dx: np.ndarray, block: slice, outputs: np.ndarray | None = None) -> np.ndarray:
+        """The change of the heights (M, q), or of the heights at ``outputs`` only, when the features in
+        ``block`` change by dx (M, block's length) and the others stay."""
+        alpha = self.alpha if outputs is None else self.alpha[:, outputs]
+        return (np.asarray(dx, np.float64) @ self.xc[:, block].T) @ alpha
 
 
 def disc_heights(tops: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ import pytest
 from optim.evaluate import Evaluator, genome_to_pattern
 from optim.memetic import (
     MOVES,
+    SWAP_GREEDY,
     Memetic,
     MemeticConfig,
     apply_move,
@@ -13,7 +14,10 @@ from optim.memetic import (
     design_key,
     extend_to_rim,
     neighbours,
+    swap_catalog,
+    swap_children,
 )
+from optim.surrogate import ShapeModel, bond_features, fiber_features
 from sim import SheetSpec, simulate
 from sim.fibers import FiberPattern, fiber_mask
 from sim.metrics import simulation_error
@@ -172,3 +176,28 @@ def test_initial_design_is_simulated_first(axis_target):
         Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known + 20).start(evaluator)
     with pytest.raises(ValueError, match="shape"):
         Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known[:, :2])
+
+
+def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear():
+    """Heights that are exactly linear in the bond features: the one-fiber swap the model ranks first is
+    the target design's own fiber, and the greedy second swap restores a design two fibers away."""
+    n = 15
+    rng = np.random.default_rng(4)
+    designs = np.stack([rng.integers(0, n, size=(2, 2, 4)) for _ in range(80)])
+    weights = rng.normal(size=(bond_features(designs[:1], n).shape[1], 30))
+    model = ShapeModel(bond_features(designs, n), bond_features(designs, n) @ weights)
+    truth = np.array([[[0, 4, 14, 4], [2, 2, 9, 12]], [[7, 0, 7, 14], [0, 0, 0, 0]]])
+    fibers = np.concatenate([swap_catalog(rng, n, 64), truth.reshape(-1, 4)])
+    phi = fiber_features(fibers, n)
+    height = lambda g: (bond_features(g[None], n) @ weights)[0]  # noqa: E731
+    outputs = np.arange(30)
+    one = truth.copy()
+    one[0, 1] = [5, 5, 5, 5]
+    kids = swap_children(model, one, height(one) - height(truth), fibers, phi, outputs, lambda v: v, n, 8)
+    assert any(design_key(k, n) == design_key(truth, n) for k in kids[SWAP_GREEDY:SWAP_GREEDY + 1])
+    two = one.copy()
+    two[1, 0] = [14, 3, 14, 11]
+    kids = swap_children(model, two, height(two) - height(truth), fibers, phi, outputs, lambda v: v, n, 8)
+    assert design_key(kids[0], n) == design_key(truth, n)
+    changed = [int((k != two).any(axis=-1).sum()) for k in kids]
+    assert changed[:SWAP_GREEDY] == [2] * SWAP_GREEDY and set(changed[SWAP_GREEDY:]) == {1}

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from optim.surrogate import ShapeModel, bond_features, disc_heights, full_tops
+from optim.surrogate import ShapeModel, bond_features, disc_heights, fiber_features, full_tops
 
 
 def test_bond_features_see_connected_fiber_voxels_only():
@@ -38,3 +38,24 @@ def test_disc_heights_round_trip():
     back = full_tops(disc_heights(tops), 15)
     inside = back != 0
     np.testing.assert_allclose(back[inside], tops[inside], rtol=1e-6)
+
+
+def test_fiber_features_are_one_face_of_bond_features():
+    n = 25
+    fibers = np.array([[0, 12, 24, 12], [3, 3, 20, 9], [12, 0, 12, 24]])
+    genomes = np.zeros((3, 2, 1, 4), int)
+    genomes[:, 0, 0] = fibers
+    half = fiber_features(fibers, n).shape[1]
+    np.testing.assert_allclose(fiber_features(fibers, n), bond_features(genomes, n)[:, :half])
+    assert half == bond_features(genomes, n).shape[1] // 2
+
+
+def test_the_model_change_is_its_prediction_difference():
+    rng = np.random.default_rng(3)
+    x, y = rng.random((40, 12)), rng.random((40, 7))
+    model = ShapeModel(x, y)
+    a, b = rng.random(12), rng.random(12)
+    b[:6] = a[:6]  # only the second block differs
+    got = model.change((b - a)[None, 6:], slice(6, 12))[0]
+    np.testing.assert_allclose(got, model.predict(b[None])[0] - model.predict(a[None])[0], atol=1e-12)
+    np.testing.assert_allclose(model.change((b - a)[None, 6:], slice(6, 12), np.array([1, 4]))[0], got[[1, 4]])
