@@ -71,9 +71,9 @@ class MemeticConfig(SearchConfig):
     generations: int = 50
     elites: int | None = None  # default: 6, or the population if it is smaller
     patience: int = 12
-    polish: float = 0.25
+    polish: float = 0.5
     screen: int = 4
-    swap: float = 0.5
+    swap: float = 0.0
 
     def __post_init__(self):
         super().__post_init__()
