@@ -6,6 +6,7 @@ import pytest
 from optim.evaluate import Evaluator, genome_to_pattern
 from optim.memetic import (
     MOVES,
+    SWAP_DEPTH,
     SWAP_GREEDY,
     Memetic,
     MemeticConfig,
@@ -102,16 +103,17 @@ def test_the_guide_reads_face_and_direction_from_curvature():
     assert np.abs(curvature_need(shape, shape, spec.voxel_size_m).lam).max() == 0
 
 
-@pytest.mark.parametrize("screen", [1, 3])
-def test_same_seed_same_run_and_the_budget_is_exact(axis_target, screen):
-    method, a, evaluator = run(axis_target, 48, seed=5, population=12, screen=screen)
-    _, b, _ = run(axis_target, 48, seed=5, population=12, screen=screen)
-    _, c, _ = run(axis_target, 48, seed=6, population=12, screen=screen)
+@pytest.mark.parametrize("settings", [dict(screen=1), dict(screen=3), dict(screen=3, swap=0.5, polish=0.25)])
+def test_same_seed_same_run_and_the_budget_is_exact(axis_target, settings):
+    budget = 72 if "swap" in settings else 48  # swaps start once the surrogate has two generations of data
+    method, a, evaluator = run(axis_target, budget, seed=5, population=12, **settings)
+    _, b, _ = run(axis_target, budget, seed=5, population=12, **settings)
+    _, c, _ = run(axis_target, budget, seed=6, population=12, **settings)
     assert a.history == b.history and np.array_equal(a.best_genomes, b.best_genomes)
     assert a.history != c.history
     # Every generation simulates exactly `population` new sheets, none twice.
-    assert a.evaluations == evaluator.evaluations == 48
-    assert len(a.memo[0]) == 48
+    assert a.evaluations == evaluator.evaluations == budget
+    assert len(a.memo[0]) == budget
     # The reported best is the simulator's error of the reported design.
     best = method.best(a)[0]
     again = simulate(genome_to_pattern(best["genome"]), spec=TINY).top[0]
@@ -152,6 +154,8 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(patience=0)
     with pytest.raises(ValueError, match="screen must be"):
         MemeticConfig(screen=0)
+    with pytest.raises(ValueError, match=r"swap must be a fraction in \[0, 1 - polish\] \(0.5\)"):
+        MemeticConfig(swap=0.75)
     assert MemeticConfig(population=4).elites == 4
 
 
@@ -180,7 +184,8 @@ def test_initial_design_is_simulated_first(axis_target):
 
 def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear():
     """Heights that are exactly linear in the bond features: the one-fiber swap the model ranks first is
-    the target design's own fiber, and the greedy second swap restores a design two fibers away."""
+    the target design's own fiber, and the greedy chain from the best first swap restores a design two
+    fibers away."""
     n = 15
     rng = np.random.default_rng(4)
     designs = np.stack([rng.integers(0, n, size=(2, 2, 4)) for _ in range(80)])
@@ -194,10 +199,11 @@ def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear():
     one = truth.copy()
     one[0, 1] = [5, 5, 5, 5]
     kids = swap_children(model, one, height(one) - height(truth), fibers, phi, outputs, lambda v: v, n, 8)
-    assert any(design_key(k, n) == design_key(truth, n) for k in kids[SWAP_GREEDY:SWAP_GREEDY + 1])
+    chains = SWAP_GREEDY * (SWAP_DEPTH - 1)  # the greedy chains' children come first, then single swaps
+    assert design_key(kids[chains], n) == design_key(truth, n)
     two = one.copy()
     two[1, 0] = [14, 3, 14, 11]
     kids = swap_children(model, two, height(two) - height(truth), fibers, phi, outputs, lambda v: v, n, 8)
     assert design_key(kids[0], n) == design_key(truth, n)
     changed = [int((k != two).any(axis=-1).sum()) for k in kids]
-    assert changed[:SWAP_GREEDY] == [2] * SWAP_GREEDY and set(changed[SWAP_GREEDY:]) == {1}
+    assert set(changed[:chains]) <= {2, 3} and set(changed[chains:]) == {1}
