@@ -31,7 +31,7 @@ from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from sim.fibers import fiber_mask
 from sim.grid import disc_mask
-from sim.metrics import plane_basis, simulation_error
+from sim.metrics import plane_basis, remove_plane, simulation_error
 
 from .evaluate import Evaluator
 from .ga import SearchConfig, kept_best, record_history, trial_rngs
@@ -64,7 +64,7 @@ class MemeticConfig(SearchConfig):
     each generation spent on the best design's untried one-voxel neighbours; screen: candidates drawn per
     sheet simulated, of which a surrogate fitted to the trial's simulated sheets picks the ones to simulate
     (1: none, every drawn child is simulated); swap: the share of the candidates that are the best pool
-    designs with one or two fibers replaced by those the surrogate predicts best, from a fresh catalog of
+    designs with one to three fibers replaced by those the surrogate predicts best, from a fresh catalog of
     fibers (only with screening, once the surrogate has data)."""
 
     population: int = 48
@@ -358,19 +358,25 @@ def swap_catalog(rng: np.random.Generator, n: int, size: int) -> np.ndarray:
     return fibers.astype(np.int64)
 
 
+def fiber_effects(model: ShapeModel, phi: np.ndarray, outputs: np.ndarray, flatten) -> np.ndarray:
+    """float32 (2, C, q'): the change the model predicts in the heights at the disc voxels ``outputs`` when
+    fibers whose features on one face are ``phi`` (C, b) are laid on the top face (0) or the bottom one (1);
+    ``flatten`` removes from heights (..., q') what the error ignores (a plane, for aligned targets;
+    nothing, for the literal Eq. 1)."""
+    b = phi.shape[1]
+    return np.stack([flatten(model.change(phi, slice(f * b, (f + 1) * b), outputs))
+                     for f in range(2)]).astype(np.float32)
+
+
 def swap_children(model: ShapeModel, genome: np.ndarray, residual: np.ndarray, fibers: np.ndarray,
-                  phi: np.ndarray, outputs: np.ndarray, flatten, n: int, count: int) -> list[np.ndarray]:
+                  gain: np.ndarray, outputs: np.ndarray, flatten, n: int, count: int) -> list[np.ndarray]:
     """Up to ``count`` children of ``genome`` (2, k, 4), each with one fiber replaced by one of ``fibers``
-    (C, 4), whose features on one face are ``phi`` (C, b): the replacements the linear model predicts
+    (C, 4), whose effects are ``gain`` (``fiber_effects``): the replacements the linear model predicts
     closest to the target, after the best SWAP_GREEDY of them carried on greedily to SWAP_DEPTH
     replacements (each child of a chain given). ``residual`` (q',) is the parent's simulated heights less
-    the target's at the disc voxels ``outputs``, metres; ``flatten`` removes from heights (..., q') what
-    the error ignores (a plane, for aligned targets; nothing, for the literal Eq. 1)."""
-    b = phi.shape[1]
-    block = [slice(f * b, (f + 1) * b) for f in range(2)]
-    gain = np.stack([flatten(model.change(phi, block[f], outputs)) for f in range(2)]).astype(np.float32)
-    lose = np.stack([flatten(model.change(fiber_features(genome[f], n), block[f], outputs))
-                     for f in range(2)]).astype(np.float32)  # (2, k, q')
+    the target's at the disc voxels ``outputs``, metres; ``flatten`` as for ``fiber_effects``."""
+    lose = np.stack([fiber_effects(model, fiber_features(genome[f], n), outputs, flatten)[f]
+                     for f in range(2)])  # (2, k, q')
     residual = flatten(residual).astype(np.float32)
 
     def scores(r):
@@ -526,17 +532,17 @@ class Memetic:
         """Offer ``take`` up to ``quota`` swap children: half of the best pool design, the rest of the next
         two."""
         n, rng = evaluator.spec.diameter_voxels, state.rngs[t]
-        fibers = swap_catalog(rng, n, SWAP_FIBERS)
-        phi = fiber_features(fibers, n)
         disc = disc_mask(n)
         q = int(disc.sum())
         outputs = np.linspace(0, q - 1, min(q, SWAP_OUTPUTS)).astype(int)
         target = evaluator.target[disc][outputs]
         if evaluator.align == "plane":
-            basis, _ = np.linalg.qr(plane_basis(n, disc)[outputs])
-            flatten = lambda v: v - (v @ basis) @ basis.T  # noqa: E731
+            basis = plane_basis(n, disc)[outputs]
+            flatten = lambda v: remove_plane(v, basis)  # noqa: E731
         else:
             flatten = lambda v: v  # noqa: E731
+        fibers = swap_catalog(rng, n, SWAP_FIBERS)
+        gain = fiber_effects(model, fiber_features(fibers, n), outputs, flatten)  # once for every parent
         parents = [int(j) for j in order[:3]]
         shares = [quota - quota // 2] + [quota // 2 // max(len(parents) - 1, 1)] * (len(parents) - 1)
         for j, share in zip(parents, shares):
@@ -544,11 +550,11 @@ class Memetic:
             # The parent's own fibers moved by a voxel join the catalog, so that a swap pair can be a
             # one-voxel fix and a second change together.
             local = np.unique(neighbours(genome, n).reshape(-1, 4), axis=0)
-            pool_fibers, pool_phi = np.concatenate([fibers, local]), np.concatenate([phi, fiber_features(local, n)])
+            own = np.concatenate([gain, fiber_effects(model, fiber_features(local, n), outputs, flatten)], axis=1)
             residual = state.pool_tops[t][j][disc][outputs] - target
             given = 0
-            for child in swap_children(model, genome, residual, pool_fibers, pool_phi, outputs, flatten, n,
-                                       2 * share):
+            for child in swap_children(model, genome, residual, np.concatenate([fibers, local]), own, outputs,
+                                       flatten, n, 2 * share):
                 if given >= share:
                     break
                 given += take(child, j, [], swap=True)

@@ -14,6 +14,7 @@ from optim.memetic import (
     curvature_need,
     design_key,
     extend_to_rim,
+    fiber_effects,
     neighbours,
     swap_catalog,
     swap_children,
@@ -193,17 +194,17 @@ def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear():
     model = ShapeModel(bond_features(designs, n), bond_features(designs, n) @ weights)
     truth = np.array([[[0, 4, 14, 4], [2, 2, 9, 12]], [[7, 0, 7, 14], [0, 0, 0, 0]]])
     fibers = np.concatenate([swap_catalog(rng, n, 64), truth.reshape(-1, 4)])
-    phi = fiber_features(fibers, n)
-    height = lambda g: (bond_features(g[None], n) @ weights)[0]  # noqa: E731
     outputs = np.arange(30)
+    gain = fiber_effects(model, fiber_features(fibers, n), outputs, lambda v: v)
+    height = lambda g: (bond_features(g[None], n) @ weights)[0]  # noqa: E731
     one = truth.copy()
     one[0, 1] = [5, 5, 5, 5]
-    kids = swap_children(model, one, height(one) - height(truth), fibers, phi, outputs, lambda v: v, n, 8)
+    kids = swap_children(model, one, height(one) - height(truth), fibers, gain, outputs, lambda v: v, n, 8)
     chains = SWAP_GREEDY * (SWAP_DEPTH - 1)  # the greedy chains' children come first, then single swaps
     assert design_key(kids[chains], n) == design_key(truth, n)
     two = one.copy()
     two[1, 0] = [14, 3, 14, 11]
-    kids = swap_children(model, two, height(two) - height(truth), fibers, phi, outputs, lambda v: v, n, 8)
+    kids = swap_children(model, two, height(two) - height(truth), fibers, gain, outputs, lambda v: v, n, 8)
     assert design_key(kids[0], n) == design_key(truth, n)
     changed = [int((k != two).any(axis=-1).sum()) for k in kids]
     assert set(changed[:chains]) <= {2, 3} and set(changed[chains:]) == {1}
