@@ -73,6 +73,18 @@ def random_designs(rng: np.random.Generator, count: int, k: int, n: int) -> list
     return designs
 
 
+def settled_shapes(designs: list[FiberPattern], spec: SheetSpec, relax: RelaxConfig, device: str,
+                   min_relief: float) -> tuple[np.ndarray, np.ndarray]:
+    """(tops (m, n, n) metres, kept (m,) indices into designs): the simulated shapes of the designs that settled
+    with a height span of at least ``min_relief`` of the saddle's, in one batch."""
+    result = simulate(designs, spec=spec, config=relax, device=device)
+    ref = saddle(spec, relax, device)
+    span = np.nanmax(result.top, axis=(1, 2)) - np.nanmin(result.top, axis=(1, 2))
+    keep = result.converged & ~result.diverged
+    keep[keep] &= span[keep] >= min_relief * (np.nanmax(ref) - np.nanmin(ref))
+    return result.top[keep], np.flatnonzero(keep)
+
+
 @dataclass(kw_only=True)
 class TargetDistribution:
     spec: SheetSpec = field(default_factory=SheetSpec)
@@ -113,12 +125,8 @@ class TargetDistribution:
         if self._pool is None:
             n = self.spec.diameter_voxels
             designs = random_designs(np.random.default_rng(self.pool_seed), self.pool_size, self.fibers_per_face, n)
-            result = simulate(designs, spec=self.spec, config=self.relax, device=self.device)
-            ref = saddle(self.spec, self.relax, self.device)
-            span = np.nanmax(result.top, axis=(1, 2)) - np.nanmin(result.top, axis=(1, 2))
-            keep = result.converged & ~result.diverged
-            keep[keep] &= span[keep] >= self.min_relief * (np.nanmax(ref) - np.nanmin(ref))
-            self._pool = result.top[keep]
+            tops, _ = settled_shapes(designs, self.spec, self.relax, self.device, self.min_relief)
+            self._pool = tops
         return self._pool
 
     def draw(self, family: str, rng: np.random.Generator) -> tuple[np.ndarray, dict]:

@@ -295,7 +295,13 @@ def cmd_train(args) -> int:
     evaluations = 1 + (plan["sheets"] // config.eval_every if config.eval_every else 0)
     per_eval = 6 * config.held_out_per_family if args.target == "distribution" else 1
     extra = config.pool_size + 4 * config.held_out_per_family if args.target == "distribution" else 0
-    sheets, n = (plan["sheets"] + evaluations * per_eval) * args.seeds + extra, spec.diameter_voxels
+    imitation = None
+    if args.imitation:
+        from optim.imitation import ImitationConfig
+
+        imitation = ImitationConfig(sheets=args.imitation, epochs=args.imitation_epochs)
+    sheets = (plan["sheets"] + evaluations * per_eval + args.imitation) * args.seeds + extra
+    n = spec.diameter_voxels
     devices = resolve_devices(device)
     seconds = gpu_seconds(sheets, n, len(devices)) if devices[0].startswith("cuda") else \
         cpu_seconds(sheets, n, usable_cores())
@@ -305,7 +311,7 @@ def cmd_train(args) -> int:
           f"{n}-voxel sheets to simulate in all, typically {human_duration(seconds)} of simulation on "
           f"{'the GPU' if devices[0].startswith('cuda') else 'the CPU'}, plus the network's training")
     summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k, config=config,
-                    spec=spec, relax=RelaxConfig(), device=device, resume=args.resume)
+                    spec=spec, relax=RelaxConfig(), device=device, resume=args.resume, imitation=imitation)
     print(f"best design seen in training: {summary['best_error']:.2%} after {summary['evaluations']} simulated sheets")
     import json
 
@@ -525,6 +531,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="episodes each env plays between two updates of the policy (default 2)")
     tr.add_argument("--pool-size", type=int, default=64,
                     help="random designs simulated for the distribution's design family (default 64)")
+    tr.add_argument("--imitation", type=int, default=0,
+                    help="first imitate this many simulated random designs (each one's shape is a target it meets "
+                         "exactly), then reinforcement learning; their sheets come on top of --budget (default 0)")
+    tr.add_argument("--imitation-epochs", type=int, default=20, help="passes over the demonstrations (default 20)")
     tr.add_argument("--checkpoint-every", type=int, default=512,
                     help="sheets between checkpoints, rounded up to whole rollouts (default 512)")
     tr.add_argument("--eval-every", type=int, default=0,

@@ -279,12 +279,14 @@ class ModelCard:
                 "target": self.meta["target"], "scoring": self.meta["scoring"],
                 "distribution": self.target.describe() if self.drawn else None,
                 "sheets_seen": {"training": state["sheets"],
+                                "imitation": state["imitation"]["sheets"] if state.get("imitation") else 0,
                                 "distribution_pool": c.pool_size if self.drawn else 0,
                                 "evaluation": sum(e["targets"] for e in state["evals"])},
                 "training": {"seed": self.seed, "budget": self.meta["budget"], "rollouts": state["rollouts"],
                              **{k: self.plan[k] for k in ("num_envs", "episodes_per_rollout", "sheets_per_rollout")},
                              "settings": c.to_dict(), "wall_s": state["train_s"], "device": self.device},
                 "held_out": describe(c.held_out_per_family, c.held_out_seed) if self.drawn else None,
+                "imitation": state.get("imitation"),
                 "evaluation": last, "evaluations": state["evals"], "version": package_version(),
                 "written": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         path = card_path(self.out / f"model_seed{self.seed}.zip")

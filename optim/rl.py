@@ -232,11 +232,13 @@ def _tracker(progress: dict, spe: int, bar):
 def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face: int = 5,
           config: RLConfig = RLConfig(), spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
           device: str = "cpu", resume: bool = False, progress: bool = True, label: str | None = None,
-          first_seed: int = 0) -> dict:
+          first_seed: int = 0, imitation=None) -> dict:
     """Train ``seeds`` policies (seeds first_seed .. first_seed + seeds - 1), each on up to ``budget`` simulated
     sheets; a policy depends on its seed alone, not on the seeds trained before it. Returns best.json's
     summary. target: a named target, a .npy path, or "distribution" (``envs.TargetDistribution``, the setting
-    for a designer of unseen targets). label: what the progress bars say is running (default: the algorithm)."""
+    for a designer of unseen targets). label: what the progress bars say is running (default: the algorithm).
+    imitation: an ``optim.imitation.ImitationConfig`` to start each policy by imitating that many simulated random
+    designs (hindsight demonstrations) before reinforcement learning; their sheets come on top of ``budget``."""
     from envs.targets import TargetDistribution
 
     out = Path(out)
@@ -248,10 +250,10 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
     meta = {"algo": config.algo, "target": str(target), "fibers_per_face": fibers_per_face,
             "diameter_voxels": spec.diameter_voxels, "sheet": spec.to_dict(), "budget": budget, "seeds": seeds,
             "first_seed": first_seed, "scoring": scoring(align), "rl": config.to_dict(), "relax": relax.to_dict(),
-            "device": device}
+            "imitation": None if imitation is None else imitation.to_dict(), "device": device}
     if resume and (out / "config.json").exists():
         saved = json.loads((out / "config.json").read_text())
-        diff = [k for k in ("algo", "target", "fibers_per_face", "sheet", "scoring", "relax")
+        diff = [k for k in ("algo", "target", "fibers_per_face", "sheet", "scoring", "relax", "imitation")
                 if saved.get(k) != meta[k]]
         diff += [f"rl.{k}" for k, v in saved.get("rl", {}).items() if k not in RESUMABLE and meta["rl"].get(k) != v]
         if diff:
@@ -273,7 +275,7 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
     with one_torch_thread():
         for seed in range(first_seed, first_seed + seeds):
             design, rows, done = _train_seed(out, seed, env_target, budget, fibers_per_face, config, spec, relax,
-                                             device, meta, progress, label or config.algo)
+                                             device, meta, progress, label or config.algo, imitation)
             designs.append(design)
             history += rows
             sheets += done
@@ -287,7 +289,7 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
 
 
 def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLConfig, spec: SheetSpec,
-                relax: RelaxConfig, device: str, meta: dict, progress: bool, label: str):
+                relax: RelaxConfig, device: str, meta: dict, progress: bool, label: str, imitation=None):
     from stable_baselines3.common.logger import configure
     from tqdm import tqdm
 
@@ -312,6 +314,13 @@ def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLCon
     writer = ScalarWriter(out / "tb" / f"sheets_seed{seed}")
     card = ModelCard(out, seed, target, k, config, spec, relax, device, meta, plan)
     steps = 2 * k * plan["episodes_per_rollout"] * plan["num_envs"]
+    if imitation is not None and "imitation" not in state:
+        state["imitation"] = _imitate(out, seed, model, venv, k, config, spec, relax, device, imitation, writer,
+                                      progress)
+        result = card.evaluate(model)
+        state["evals"].append({**result["summary"], "sheets": 0, "after": "imitation"})
+        writer.add_scalar(f"rl/{result['summary']['what']}_error", result["summary"]["mean_error"], 0)
+        _save_all(ckpt, model_path, model, venv, state, card)
     state["rollout_errors"] = []
     with tqdm(total=plan["sheets"], initial=state["sheets"], desc=f"{label} seed {seed} sheets",
               disable=not progress) as bar:
@@ -347,6 +356,30 @@ def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLCon
     design = {"trial": seed, "error": state["best_error"], **(state["best_design"] or {"top": [], "bottom": []}),
               "train_wall_s": state["train_s"]}
     return design, state["history"], state["sheets"]
+
+
+def _imitate(out: Path, seed: int, model, venv, k: int, config: RLConfig, spec: SheetSpec, relax: RelaxConfig,
+             device: str, imitation, writer, progress: bool) -> dict:
+    """The policy's start by imitation (``optim.imitation``); its demonstrations are simulated once and kept."""
+    from .imitation import demonstrations, imitate
+
+    demos = out / f"demos_seed{seed}.npz"
+    if demos.exists():
+        with np.load(demos) as saved:
+            targets, genomes = saved["targets"], saved["genomes"]
+    else:
+        targets, genomes = demonstrations(imitation.sheets, k, spec, relax, device, seed, imitation.min_relief,
+                                          progress)
+        tmp = demos.with_name(demos.stem + ".partial.npz")
+        np.savez_compressed(tmp, targets=targets, genomes=genomes)
+        os.replace(tmp, demos)
+    if not len(targets):
+        raise ValueError(f"none of the {imitation.sheets} demonstration designs settled with enough relief; "
+                         "simulate more of them or lower min_relief")
+    info = imitate(model, targets, genomes, imitation, action=config.action,
+                   height_scale_m=venv.venv.envs[0].height_scale_m, seed=seed,
+                   checkpoint=out / f"imitation_seed{seed}.pt", writer=writer, progress=progress)
+    return {**info, "sheets": imitation.sheets}
 
 
 def _crossed(sheets: int, step: int, every: int) -> bool:

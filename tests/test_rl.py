@@ -95,7 +95,7 @@ def test_train_writes_a_model_card_and_tensorboard_curves(policy):
     card = json.loads((policy / "model_seed0.card.json").read_text())
     assert card["target"] == "distribution" and card["algo"] == "ppo" and card["reward"] == "final"
     assert card["distribution"]["families"] == ["saddle", "monkey_saddle", "design"]
-    assert card["sheets_seen"] == {"training": 16, "distribution_pool": 4, "evaluation": 6}
+    assert card["sheets_seen"] == {"training": 16, "imitation": 0, "distribution_pool": 4, "evaluation": 6}
     assert card["held_out"]["never_in_training"] == ["cylinder", "twist", "two_saddles"]
     assert set(card["evaluation"]["summary"]["by_family"]) == set(card["held_out"]["families"])
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator

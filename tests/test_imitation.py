@@ -1,0 +1,136 @@
+"""Imitation from hindsight demonstrations (``optim.imitation``): the grid's symmetries the augmentation relies
+on, a policy that learns a demonstrated design from its shape, exact resume, and ``train --imitation``.
+15-voxel sheets."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import optim.rl as rl
+from envs.sb3 import SB3VecEnv
+from optim.amortized import one_shot
+from optim.evaluate import genome_to_pattern
+from optim.imitation import ImitationConfig, canonical, imitate, symmetries
+from optim.policy import load_policy, one_torch_thread
+from optim.rl import RLConfig, train
+from sim import SheetSpec, simulate
+from sim.fibers import fiber_mask
+
+TINY = SheetSpec(diameter_voxels=15)
+N = TINY.diameter_voxels
+
+
+def mapped(genome, f):
+    out = genome.copy()
+    out[..., 0], out[..., 1] = f(genome[..., 0], genome[..., 1])
+    out[..., 2], out[..., 3] = f(genome[..., 2], genome[..., 3])
+    return out
+
+
+def test_the_grid_symmetries_map_a_design_and_its_shape_onto_another_design_and_its_shape():
+    src, maps = symmetries(N)
+    genome = np.array([[[0, 3, 14, 9], [2, 2, 9, 12]], [[5, 0, 11, 14], [1, 7, 13, 7]]])
+    tops = simulate([genome_to_pattern(mapped(genome, f)) for f in maps], spec=TINY).top
+    span = np.nanmax(tops[0]) - np.nanmin(tops[0])
+    assert span > 1e-3
+    for s in range(8):
+        # The image's heights are the original's, moved: the physics is the same along x and y.
+        np.testing.assert_allclose(tops[s].ravel(), tops[0].ravel()[src[s]], atol=1e-3 * span)  # the settle tolerance
+        for fiber in np.concatenate([genome.reshape(-1, 4), [[0, 7, 14, 7], [3, 3, 11, 11], [0, 0, 0, 0]]]):
+            moved = mapped(fiber[None], maps[s])[0]
+            assert (fiber_mask(moved, N).ravel() == fiber_mask(fiber, N).ravel()[src[s]]).all()
+    assert len({tuple(row) for row in src}) == 8  # eight different images
+
+
+def small_model(k, action="box"):
+    config = RLConfig(num_envs=2, action=action)
+    plan = rl.rollout_plan(8, k, config)
+    return rl._new_model(config, SB3VecEnv.make(2, target="saddle", spec=TINY, fibers_per_face=k,
+                                                action_type=action), plan, k, 8, 0, "cpu")
+
+
+@pytest.fixture(scope="module")
+def demos():
+    """Two designs of 2 + 2 fibers (one of them inert) and their simulated shapes."""
+    genomes = np.array([[[[2, 4, 12, 4], [0, 0, 0, 0]], [[9, 1, 9, 13], [4, 2, 4, 12]]],
+                        [[[3, 10, 13, 10], [7, 0, 7, 14]], [[0, 0, 0, 0], [1, 6, 13, 6]]]])
+    result = simulate([genome_to_pattern(g) for g in genomes], spec=TINY)
+    assert result.converged.all()
+    return result.top.astype(np.float32), genomes
+
+
+def test_imitation_learns_a_demonstrated_design_from_its_shape(demos):
+    targets, genomes = demos
+    model = small_model(2)
+    config = ImitationConfig(sheets=2, epochs=150, batch=2, validation=0.0, learning_rate=2e-3, augment=False)
+    with one_torch_thread():
+        info = imitate(model, targets, genomes, config, action="box", height_scale_m=0.025, seed=0, progress=False)
+    losses = [row["train_loss"] for row in info["epochs"]]
+    assert losses[-1] < 0.05 * losses[0]
+    meta = {"fibers_per_face": 2, "action": "box", "diameter_voxels": N, "sheet": TINY.to_dict()}
+    shot = one_shot(model, meta, list(targets))
+    # The policy's one-shot designs put fibers on the demonstrated voxels, so their shapes are the targets.
+    fixed, masks = canonical(genomes, N)
+    for row, want in zip(shot["rows"], masks):
+        for face, side in enumerate(("top", "bottom")):
+            got = np.zeros(N * N, bool)
+            for fiber in row["design"][side]:
+                got |= fiber_mask(fiber, N).ravel()
+            assert (got == want[face].any(0)).all()
+        assert row["error"] < 1e-3
+
+
+def test_imitation_trains_discrete_actions_by_likelihood(demos):
+    # Discrete heads learn more slowly (a log-likelihood over four 15-way choices): the loss must fall by half.
+    targets, genomes = demos
+    model = small_model(2, "discrete")
+    config = ImitationConfig(sheets=2, epochs=150, batch=2, validation=0.0, learning_rate=1e-3, augment=False)
+    with one_torch_thread():
+        info = imitate(model, targets, genomes, config, action="discrete", height_scale_m=0.025, seed=0,
+                       progress=False)
+    losses = [row["train_loss"] for row in info["epochs"]]
+    assert losses[0] == pytest.approx(4 * np.log(N), rel=0.05) and losses[-1] < 0.5 * losses[0]
+
+
+def test_imitation_resumes_exactly_from_its_checkpoint(demos, tmp_path):
+    targets, genomes = demos
+    config = ImitationConfig(sheets=2, epochs=3, batch=1, validation=0.0)
+    whole = small_model(2)
+    imitate(whole, targets, genomes, config, action="box", height_scale_m=0.025, seed=1, progress=False)
+    ckpt = tmp_path / "imitation.pt"
+    cut = small_model(2)
+    first = imitate(cut, targets, genomes, ImitationConfig(sheets=2, epochs=1, batch=1, validation=0.0),
+                    action="box", height_scale_m=0.025, seed=1, checkpoint=ckpt, progress=False)
+    assert len(first["epochs"]) == 1
+    again = small_model(2)  # a fresh process's model, before the checkpoint is read
+    info = imitate(again, targets, genomes, config, action="box", height_scale_m=0.025, seed=1, checkpoint=ckpt,
+                   progress=False)
+    a, b = whole.policy.state_dict(), again.policy.state_dict()
+    assert all(torch.equal(a[key], b[key]) for key in a) and len(info["epochs"]) == 3
+
+
+def test_bad_imitation_settings_are_a_clear_error():
+    with pytest.raises(ValueError, match="imitation sheets must be a positive integer"):
+        ImitationConfig(sheets=0)
+    with pytest.raises(ValueError, match="imitation epochs"):
+        ImitationConfig(sheets=4, epochs=0)
+
+
+def test_train_imitates_before_reinforcement_learning(tmp_path):
+    config = RLConfig(num_envs=4, checkpoint_every=8, pool_size=4, held_out_per_family=1)
+    imitation = ImitationConfig(sheets=8, epochs=2, min_relief=0.0)
+    train(tmp_path / "run", "distribution", budget=8, spec=TINY, config=config, progress=False, imitation=imitation)
+    card = json.loads((tmp_path / "run" / "model_seed0.card.json").read_text())
+    assert card["sheets_seen"]["imitation"] == 8 and card["sheets_seen"]["training"] == 8
+    assert card["imitation"]["demonstrations"] >= 1 and len(card["imitation"]["epochs"]) == 2
+    # The held-out error is measured once after imitation and once at the end.
+    assert [e.get("after") for e in card["evaluations"]] == ["imitation", None]
+    with np.load(tmp_path / "run" / "demos_seed0.npz") as saved:
+        assert saved["genomes"].shape[1:] == (2, 5, 4) and saved["targets"].shape[1:] == (N, N)
+    model, _ = load_policy(tmp_path / "run" / "model_seed0.zip")
+    assert np.isfinite(card["evaluation"]["summary"]["mean_error"]) and model is not None
+    with pytest.raises(ValueError, match="imitation"):
+        train(tmp_path / "run", "distribution", budget=16, spec=TINY, config=config, progress=False, resume=True,
+              imitation=ImitationConfig(sheets=16, epochs=2))
