@@ -328,7 +328,7 @@ def cmd_train(args) -> int:
 def cmd_design(args) -> int:
     import json
 
-    from optim.amortized import design, held_out_report, refine
+    from optim.amortized import design, held_out_report, library_path, refine
     from optim.policy import load_policy
     from sim.fibers import FiberPattern
 
@@ -347,7 +347,7 @@ def cmd_design(args) -> int:
             raise ValueError("--refine runs a search with its own run folder: give it with --run DIR")
         model, meta = load_policy(args.policy)
         found = refine(args.run, args.target, model, meta, budget=args.refine, seed=args.seed, device=device,
-                       resume=args.resume, policy_path=args.policy)
+                       resume=args.resume, policy_path=args.policy, library=library_path(args.policy))
         best = found["designs"][found["best_trial"]]
         result = {"error": found["best_error"], "design": {f: best[f] for f in ("top", "bottom")},
                   "sheet": found["sheet"], "policy_error": found["policy_error"]}
@@ -358,6 +358,10 @@ def cmd_design(args) -> int:
         print(f"the search's run folder: {args.run}/ (best.json, heights.png, fibers.png, error.png, policy.json)")
     else:
         result = design(args.policy, args.target, device=device)
+        if "library_error" in result:
+            print(f"the library's nearest design: {result['library_error']:.2%}; "
+                  + ("it is better than the policy's, so it is the design given"
+                     if result["source"] == "library" else "the policy's design is better"))
         print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%}"
               + ("" if "error_eq1" not in result else
                  f" with the offset and tilt to the target removed (the literal Eq. 1: {result['error_eq1']:.2%})")

@@ -79,6 +79,30 @@ def one_shot(model, meta: dict, targets, *, device: str = "cpu", relax: RelaxCon
     return {"rows": rows, "policy_s": t1 - t0, "simulate_s": t2 - t1, "sheet": envs[0].spec_sheet.to_dict()}
 
 
+def library_path(policy_path) -> Path | None:
+    """The demonstrations that ``train --imitation`` simulated for a policy (demos_seed{s}.npz beside
+    model_seed{s}.zip), or None: a library of designs whose settled shapes are known."""
+    path = Path(policy_path)
+    library = path.with_name(path.stem.replace("model_seed", "demos_seed", 1) + ".npz")
+    return library if path.stem.startswith("model_seed") and library.exists() else None
+
+
+def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
+    """For each env's target, (genomes (count, 2, k, 4), errors (count,)): the library's designs whose settled
+    shapes score best against it, best first, scored as the env scores that target. Nothing is simulated: a
+    design for a new target at the cost of one comparison with every shape in the library."""
+    with np.load(library) as saved:
+        shapes, genomes = saved["targets"], saved["genomes"]
+    if shapes.shape[1:] != envs[0].target.shape or genomes.shape[2] != envs[0].k:
+        raise PolicyError(f"{library}: its designs are for another sheet or fiber count than the policy's")
+    out = []
+    for env in envs:
+        errors = simulation_error(shapes, env.target, align=env.align)
+        best = np.argsort(errors, kind="stable")[:count]
+        out.append((genomes[best], errors[best]))
+    return out
+
+
 def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> dict:
     """One deterministic episode of the policy for ``target``: the design, its error, and the time taken."""
     model, meta = load_policy(policy_path)
@@ -87,8 +111,21 @@ def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = Rel
     out = {k: row[k] for k in ("error", "design", "converged", "align") if k in row}
     if "error_eq1" in row:
         out["error_eq1"] = row["error_eq1"]
-    return {**out, "design_s": shot["policy_s"], "total_s": shot["policy_s"] + shot["simulate_s"],
-            "sheet": shot["sheet"]}
+    out = {**out, "source": "policy", "design_s": shot["policy_s"], "total_s": shot["policy_s"] + shot["simulate_s"],
+           "sheet": shot["sheet"]}
+    library = library_path(policy_path)
+    if library is not None:
+        from .evaluate import genome_to_pattern
+
+        t0 = time.perf_counter()
+        envs = policy_envs(model, meta, [target], device=device, relax=relax)
+        genomes, errors = library_designs(library, envs)[0]
+        out["library_error"] = float(errors[0])
+        out["total_s"] += time.perf_counter() - t0
+        if errors[0] < out["error"]:  # the library's nearest shape beats the policy's design: it is the answer
+            out.update(error=float(errors[0]), design=genome_to_pattern(genomes[0]).to_dict(), source="library")
+            out.pop("error_eq1", None)
+    return out
 
 
 def policy_designs(model, meta: dict, target, samples: int, seed: int, *, device: str = "cpu",
@@ -109,24 +146,28 @@ def policy_designs(model, meta: dict, target, samples: int, seed: int, *, device
 def refine_population(budget: int) -> int:
     """Sheets per generation of a refinement: 48 (the default optimizer's) for long ones, fewer for short ones
     so that even 100 sheets give five generations around the policy's design."""
-    return min(48, max(1, budget // 5))
+    return min(48, max(2, budget // 5))
 
 
 def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, device: str = "cpu",
            relax: RelaxConfig = RelaxConfig(), resume: bool = False, progress: bool = True,
-           label: str | None = None, policy_path=None) -> dict:
+           label: str | None = None, policy_path=None, library=None) -> dict:
     """The policy's design as the start of the default optimizer's search of ``budget`` sheets (the policy's
     design among them). Half of the first generation comes from the policy (its deterministic design and
-    samples around it), the other half from the optimizer's own fresh designs. Returns evolve's summary with
-    ``policy_error`` (the policy's design as simulated in the search) and ``policy_design``."""
+    samples around it); with a ``library`` (``library_path``) a quarter are its designs nearest the target;
+    the rest are the optimizer's own fresh designs. Returns evolve's summary with ``policy_error`` (the
+    policy's design as simulated in the search) and ``policy_design``."""
     from .evaluate import genome_to_pattern
     from .memetic import Memetic, MemeticConfig, design_key
     from .run import evolve, load_checkpoint
 
-    if not isinstance(budget, int) or budget < 1:
-        raise ValueError(f"--refine takes a number of sheets (at least 1), got {budget!r}")
+    if not isinstance(budget, int) or budget < 2:
+        raise ValueError(f"--refine takes a number of sheets (at least 2: a generation of the search), got {budget!r}")
     population = refine_population(budget)
     genomes = policy_designs(model, meta, target, max(0, population // 2 - 1), seed, device=device, relax=relax)
+    if library is not None and population >= 4:
+        envs = policy_envs(model, meta, [target], device=device, relax=relax)
+        genomes = np.concatenate([genomes, library_designs(library, envs, population // 4)[0][0]])
     config = MemeticConfig(fibers_per_face=meta["fibers_per_face"], population=population,
                            generations=-(-budget // population), trials=1, seed=seed)
     run_dir = Path(run_dir)
@@ -160,6 +201,14 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
         paths.append(out / "targets" / f"{t.name}.npy")
         np.save(paths[-1], t.heights)
     shot = one_shot(model, meta, [t.heights for t in targets], device=device, relax=relax)
+    library = library_path(policy_path)
+    if library is not None:
+        from .evaluate import genome_to_pattern
+
+        t0 = time.perf_counter()
+        near = library_designs(library, policy_envs(model, meta, [t.heights for t in targets], device=device,
+                                                    relax=relax))
+        library_s = (time.perf_counter() - t0) / len(targets)
     t0 = time.perf_counter()
     one_shot(model, meta, [targets[0].heights], device=device, relax=relax)  # one design, as a user would ask
     single_s = time.perf_counter() - t0
@@ -167,10 +216,13 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
     for t, path, row in zip(targets, paths, shot["rows"]):
         entry = {"name": t.name, "family": t.family, "target": str(path), "one_shot_error": row["error"],
                  "one_shot_design": row["design"], "converged": row["converged"]}
+        if library is not None:
+            genomes, errors = near[len(rows)]
+            entry.update(library_error=float(errors[0]), library_design=genome_to_pattern(genomes[0]).to_dict())
         if refine_sheets:
             found = refine(out / "refine" / t.name, str(path), model, meta, budget=refine_sheets, seed=seed,
                            device=device, relax=relax, resume=resume and (out / "refine" / t.name).exists(),
-                           progress=progress, label=f"refine {t.name}", policy_path=policy_path)
+                           progress=progress, label=f"refine {t.name}", policy_path=policy_path, library=library)
             best = found["designs"][found["best_trial"]]
             entry.update(refined_error=found["best_error"], refined_design={f: best[f] for f in ("top", "bottom")},
                          refine_sheets=found["evaluations"], policy_error_in_search=found["policy_error"])
@@ -182,6 +234,9 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
                "one_shot_single_s": single_s}
     if refine_sheets:
         summary["refined"] = _stats([r["refined_error"] for r in rows], rows)
+    if library is not None:
+        summary.update(library=_stats([r["library_error"] for r in rows], rows), library_path=str(library),
+                       library_s=library_s)
     (out / "held_out.json").write_text(json.dumps(summary, indent=1))
     (out / "held_out.md").write_text(held_out_markdown(summary))
     from sim.fibers import FiberPattern
@@ -211,17 +266,20 @@ def _stats(errors, rows) -> dict:
 
 
 def held_out_markdown(summary: dict) -> str:
-    refined = summary["refine_sheets"]
-    head = "| target | one-shot |" + (f" policy + {refined} sheets |" if refined else "")
-    lines = [f"# Held-out targets ({len(summary['rows'])}, scored with offset and tilt removed)", "", head,
-             "|---|---|" + ("---|" if refined else "")]
+    refined, lib = summary["refine_sheets"], "library" in summary
+    columns = [("one-shot", "one_shot_error", "one_shot")]
+    columns += [("library's nearest", "library_error", "library")] if lib else []
+    columns += [(f"policy + {refined} sheets", "refined_error", "refined")] if refined else []
+    lines = [f"# Held-out targets ({len(summary['rows'])}, scored with offset and tilt removed)", "",
+             "| target | " + " | ".join(c[0] for c in columns) + " |", "|---|" + "---|" * len(columns)]
     for r in summary["rows"]:
-        lines.append(f"| {r['name']} | {r['one_shot_error']:.2%} |"
-                     + (f" {r['refined_error']:.2%} |" if refined else ""))
-    lines.append(f"| **mean** | **{summary['one_shot']['mean_error']:.2%}** |"
-                 + (f" **{summary['refined']['mean_error']:.2%}** |" if refined else ""))
+        lines.append(f"| {r['name']} | " + " | ".join(f"{r[c[1]]:.2%}" for c in columns) + " |")
+    lines.append("| **mean** | " + " | ".join(f"**{summary[c[2]]['mean_error']:.2%}**" for c in columns) + " |")
     lines += ["", f"One-shot: {summary['one_shot_single_s']:.2f} s for one design with its simulation; "
                   f"{summary['one_shot_batch_s']:.2f} s for all {len(summary['rows'])} as one batch."]
+    if lib:
+        lines.append(f"Library: the design among {summary['library_path']}'s whose settled shape is nearest the "
+                     f"target, {summary['library_s'] * 1e3:.0f} ms a target, nothing simulated.")
     return "\n".join(lines) + "\n"
 
 

@@ -10,7 +10,7 @@ import torch
 
 import optim.rl as rl
 from envs.sb3 import SB3VecEnv
-from optim.amortized import one_shot
+from optim.amortized import design, held_out_report, library_path, one_shot, refine
 from optim.evaluate import genome_to_pattern
 from optim.imitation import ImitationConfig, canonical, imitate, symmetries
 from optim.policy import load_policy, one_torch_thread
@@ -134,3 +134,25 @@ def test_train_imitates_before_reinforcement_learning(tmp_path):
     with pytest.raises(ValueError, match="imitation"):
         train(tmp_path / "run", "distribution", budget=16, spec=TINY, config=config, progress=False, resume=True,
               imitation=ImitationConfig(sheets=16, epochs=2))
+    # The demonstrations are a library: a target that is one of their shapes gets that design, nothing simulated
+    # for it but the policy's own design.
+    policy = tmp_path / "run" / "model_seed0.zip"
+    assert library_path(policy) == tmp_path / "run" / "demos_seed0.npz"
+    with np.load(library_path(policy)) as saved:
+        shape, genome = saved["targets"][0], saved["genomes"][0]
+    np.save(tmp_path / "t.npy", shape)
+    found = design(policy, str(tmp_path / "t.npy"))
+    assert found["library_error"] < 1e-9 and found["source"] == "library" and found["error"] == found["library_error"]
+    assert found["design"] == genome_to_pattern(genome).to_dict()
+    report = held_out_report(policy, tmp_path / "held", progress=False)
+    assert report["library"]["mean_error"] <= max(r["one_shot_error"] for r in report["rows"]) + 10
+    assert all(np.isfinite(r["library_error"]) for r in report["rows"])
+    assert "library's nearest" in (tmp_path / "held" / "held_out.md").read_text()
+    # A refinement starts from the library's nearest designs beside the policy's.
+    model, meta = load_policy(policy)
+    with pytest.raises(ValueError, match="at least 2"):
+        refine(tmp_path / "one", str(tmp_path / "t.npy"), model, meta, budget=1, progress=False)
+    refine(tmp_path / "refine", str(tmp_path / "t.npy"), model, meta, budget=20, library=library_path(policy),
+           progress=False)
+    start = json.loads((tmp_path / "refine" / "policy.json").read_text())["initial_designs"]
+    assert genome.tolist() in start

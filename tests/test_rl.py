@@ -138,7 +138,7 @@ def test_design_scores_the_held_out_set_and_refines_a_held_out_target(policy, tm
 @pytest.mark.parametrize("args, message", [
     (["--target", "saddle", "--refine", "10"], "give it with --run DIR"),
     (["--held-out"], "give it with --out DIR"),
-    (["--target", "saddle", "--refine", "0", "--run", "r"], "at least 1"),
+    (["--target", "saddle", "--refine", "0", "--run", "r"], "at least 2"),
 ])
 def test_design_bad_usage_is_a_clear_error(policy, args, message, capsys):
     from fibersheet.cli import main
