@@ -47,7 +47,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from envs.held_out import held_out_set  # noqa: E402
 from envs.targets import TargetDistribution, random_designs  # noqa: E402
-from optim.amortized import one_shot, refine, refine_population  # noqa: E402
+from optim.amortized import library_designs, library_path, one_shot, policy_envs, refine, refine_population  # noqa: E402,E501
+from optim.imitation import ImitationConfig  # noqa: E402
 from optim.memetic import Memetic, MemeticConfig  # noqa: E402
 from optim.policy import load_policy  # noqa: E402
 from optim.rl import RLConfig, train  # noqa: E402
@@ -197,15 +198,23 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
         one_shot(model, meta, [t.heights], device=args.device)
         singles.append(time.perf_counter() - t1)
     study.update(one_shot_batch_s=batch_s, one_shot_single_s=singles, rows=[])
+    library = library_path(policy)
+    if library is not None:  # the imitation's demonstrations: each target's nearest shape, nothing simulated
+        t0 = time.perf_counter()
+        near = library_designs(library, policy_envs(model, meta, [t.heights for t in targets], device=args.device))
+        study["library_s"] = (time.perf_counter() - t0) / len(targets)
     population = refine_population(args.refine)
     for t, path, row in zip(targets, paths, shot["rows"]):
         if args.deadline_s and time.perf_counter() - started > args.deadline_s:
             study["cut"] = f"stopped at the deadline ({args.deadline_s} s) after {len(study['rows'])} targets"
             break
         entry = {"name": t.name, "family": t.family, "one_shot": row["error"]}
+        if library is not None:
+            entry["library"] = float(near[len(study["rows"])][1][0])
+            entry["either"] = min(entry["library"], entry["one_shot"])
         t1 = time.perf_counter()
         found = refine(folder / "refine" / t.name, path, model, meta, budget=args.refine, device=args.device,
-                       resume=(folder / "refine" / t.name).exists(), progress=False)
+                       resume=(folder / "refine" / t.name).exists(), progress=False, library=library)
         entry.update(refined=found["best_error"], refined_s=time.perf_counter() - t1,
                      policy_in_search=found["policy_error"])
         for label, budget, pop in (("scratch_short", args.refine, population), ("scratch", args.search, 48)):
@@ -248,6 +257,10 @@ def table(study: dict, args) -> str:
              "|---|---|---|---|---|---|"]
     for label, key, sheets, seconds in (
             ("policy, one-shot", "one_shot", 1, f"{single:.2f} s"),
+            *([("the library's nearest design (the demonstrations)", "library", 0,
+                f"{study['library_s']:.2f} s"),
+               ("the better of the two", "either", 1, f"{single + study['library_s']:.2f} s")]
+              if "library_s" in study else []),
             (f"policy + {args.refine} sheets of memetic", "refined", args.refine, f"{stat('refined_s'):.1f} s"),
             (f"memetic from scratch, {args.refine} sheets (the refinement's settings)", "scratch_short", args.refine,
              f"{stat('scratch_short_s'):.1f} s"),
@@ -288,6 +301,9 @@ def main():
                     help="start no held-out target after this many seconds, and train the kept policy on only as far "
                          "as leaves --held-out-allowance-s before it")
     ap.add_argument("--held-out-allowance-s", type=float, default=120)
+    ap.add_argument("--imitation", type=int, default=0,
+                    help="train the kept configuration afresh, first imitating this many simulated random designs")
+    ap.add_argument("--imitation-epochs", type=int, default=20)
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--smoke", action="store_true", help="everything tiny: 15- against 25-voxel sheets, tens of sheets")
     args = ap.parse_args()
@@ -316,7 +332,8 @@ def main():
         write(args.out, "ablation", {**found, "wall_s": time.perf_counter() - t0})
     parts["ablation"] = json.loads((args.out / "ablation.json").read_text())
     kept = parts["ablation"]["kept"]
-    folder = args.work / "ablation" / kept
+    # With --imitation the kept configuration trains afresh (the ablation's policy did not start by imitation).
+    folder = args.work / (f"{kept}-imitation" if args.imitation else f"ablation/{kept}")
     t0 = time.perf_counter()
     if not (args.out / "main.json").exists():
         config = RLConfig(**parts["ablation"]["rows"][kept]["config"])
@@ -324,14 +341,18 @@ def main():
         if args.deadline_s:  # what the kept configuration's ablation run took says how far the time left goes
             rate = parts["ablation"]["rows"][kept]["sheets"] / parts["ablation"]["rows"][kept]["wall_s"]
             left = args.deadline_s - (time.perf_counter() - started) - args.held_out_allowance_s
-            affordable = parts["ablation"]["rows"][kept]["sheets"] + int(max(0.0, left) * rate)
+            # (a fresh run with imitation also simulates its demonstrations and learns from them first: a
+            # third of the time left is kept for that)
+            affordable = (int(max(0.0, left) * rate * 2 / 3) if args.imitation else
+                          parts["ablation"]["rows"][kept]["sheets"] + int(max(0.0, left) * rate))
             if affordable < sheets:
                 note = (f"--sheets {args.sheets} cut to {affordable} to leave {args.held_out_allowance_s:.0f} s for "
                         "the held-out part before the deadline")
                 sheets = affordable
                 print(f"warning: {note}", flush=True)
+        imitation = ImitationConfig(sheets=args.imitation, epochs=args.imitation_epochs) if args.imitation else None
         train(folder, "distribution", budget=sheets, config=config, spec=spec, device=args.device, resume=True,
-              progress=not args.quiet, label=f"{kept} to {sheets}")
+              progress=not args.quiet, label=f"{kept} to {sheets}", imitation=imitation)
         card = json.loads((folder / "model_seed0.card.json").read_text())
         write(args.out, "main", {"kept": kept, "folder": str(folder), "wall_s": time.perf_counter() - t0,
                                  "sheets": card["sheets_seen"], "evaluations": card["evaluations"],

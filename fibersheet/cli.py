@@ -140,11 +140,11 @@ def cmd_evolve(args) -> int:
     objectives = [o for o in (args.objectives or "").split(",") if o]
     if objectives and args.method != "afpo":
         raise ValueError("--objectives applies to --method afpo only")
-    if args.swaps and args.method != "memetic":
-        raise ValueError("--swaps applies to --method memetic only")
+    if args.no_swaps and args.method != "memetic":
+        raise ValueError("--no-swaps applies to --method memetic only")
     method = make_method(args.method, fibers_per_face=k, population=pick("population"),
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
-                         objectives=objectives, **(dict(swap=0.5, polish=0.25) if args.swaps else {}))
+                         objectives=objectives, **(dict(swap=0.0, polish=0.5) if args.no_swaps else {}))
     spec = sheet_spec(args, preset["diameter"])
     device = _device(args.device)
     # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
@@ -440,9 +440,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="memetic (default: batched, structure-aware search), ga (the paper's), cmaes, afpo, "
                         "or ngopt (nevergrad, an optional extra)")
     e.add_argument("--objectives", help="afpo only: extra objectives, comma-separated: length,count,crossings")
-    e.add_argument("--swaps", action="store_true",
-                   help="memetic only: spend half of each generation on fiber swaps that the surrogate ranks "
-                        "(swap 0.5, polish 0.25): better on shallow targets and the shapes of random designs")
+    e.add_argument("--no-swaps", action="store_true",
+                   help="memetic only: no fiber swaps ranked by the surrogate (swap 0, polish 0.5; the default "
+                        "spends half of each generation on them)")
     e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "
                                              "a trial past this many (default: no limit)")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")

@@ -71,9 +71,9 @@ class MemeticConfig(SearchConfig):
     generations: int = 50
     elites: int | None = None  # default: 6, or the population if it is smaller
     patience: int = 12
-    polish: float = 0.5
+    polish: float = 0.25
     screen: int = 4
-    swap: float = 0.0
+    swap: float = 0.5
 
     def __post_init__(self):
         super().__post_init__()
@@ -88,7 +88,8 @@ class MemeticConfig(SearchConfig):
         if not isinstance(self.screen, int) or self.screen < 1:
             raise ValueError(f"screen must be a positive integer (1: no screening), got {self.screen!r}")
         if not 0 <= self.swap <= 1 - self.polish:
-            raise ValueError(f"swap must be a fraction in [0, 1 - polish] ({1 - self.polish:g}), got {self.swap!r}")
+            raise ValueError(f"swap must be a fraction in [0, 1 - polish] ({1 - self.polish:g}), got {self.swap!r} "
+                             "(polish and swap are shares of one generation: lower one to raise the other)")
 
 
 def design_key(genome: np.ndarray, n: int) -> bytes:

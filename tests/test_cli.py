@@ -198,13 +198,13 @@ def test_the_readme_ppo_snippet_is_about_a_minute_on_a_cpu():
     assert cpu_seconds(sheets, diameter, cores=2) < 90
 
 
-def test_evolve_swaps_is_the_memetic_search_with_swaps(tmp_path):
+def test_evolve_no_swaps_is_the_memetic_search_without_swaps(tmp_path):
     out = tmp_path / "run"
     proc = run("evolve", "--diameter", "15", "--population", "8", "--generations", "4", "--fibers-per-face", "2",
-               "--swaps", "--out", str(out))
+               "--no-swaps", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     search = json.loads((out / "config.json").read_text())["search"]
-    assert search["swap"] == 0.5 and search["polish"] == 0.25
-    proc = run("evolve", "--method", "ga", "--swaps", "--out", str(tmp_path / "ga"))
-    assert proc.returncode == 2 and "--swaps applies to --method memetic only" in proc.stderr
+    assert search["swap"] == 0.0 and search["polish"] == 0.5
+    proc = run("evolve", "--method", "ga", "--no-swaps", "--out", str(tmp_path / "ga"))
+    assert proc.returncode == 2 and "--no-swaps applies to --method memetic only" in proc.stderr
     assert "Traceback" not in proc.stderr
