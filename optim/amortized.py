@@ -89,17 +89,30 @@ def library_path(policy_path) -> Path | None:
 
 def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
     """For each env's target, (genomes (count, 2, k, 4), errors (count,)): the library's designs whose settled
-    shapes score best against it, best first, scored as the env scores that target. Nothing is simulated: a
-    design for a new target at the cost of one comparison with every shape in the library."""
+    shapes score best against it, best first, scored as the env scores that target. Each design is also looked
+    up in the grid's 8 symmetries (``optim.imitation.symmetries``: the image of a design settles into the
+    image of its shape), so the library counts eight times its size. Nothing is simulated: a design for a new
+    target at the cost of comparing it with every shape in the library."""
+    from .imitation import map_genomes, symmetries
+
     with np.load(library) as saved:
         shapes, genomes = saved["targets"], saved["genomes"]
+    n = envs[0].target.shape[0]
     if shapes.shape[1:] != envs[0].target.shape or genomes.shape[2] != envs[0].k:
         raise PolicyError(f"{library}: its designs are for another sheet or fiber count than the policy's")
+    src, maps = symmetries(n)
+    flat = shapes.reshape(len(shapes), -1)
+    errors = np.empty((len(envs), 8, len(shapes)))
+    for s in range(8):
+        images = flat[:, src[s]].reshape(shapes.shape)
+        for e, env in enumerate(envs):
+            errors[e, s] = simulation_error(images, env.target, align=env.align)
     out = []
-    for env in envs:
-        errors = simulation_error(shapes, env.target, align=env.align)
-        best = np.argsort(errors, kind="stable")[:count]
-        out.append((genomes[best], errors[best]))
+    for e in range(len(envs)):
+        best = np.argsort(errors[e].ravel(), kind="stable")[:count]
+        sym, idx = np.divmod(best, len(shapes))
+        found = np.stack([map_genomes(genomes[i], maps[s]) for s, i in zip(sym, idx)])
+        out.append((found, errors[e].ravel()[best]))
     return out
 
 

@@ -98,6 +98,14 @@ def symmetries(n: int) -> tuple[np.ndarray, list]:
     return src, maps
 
 
+def map_genomes(genomes: np.ndarray, f) -> np.ndarray:
+    """Genomes (..., 4) with both endpoints of every fiber moved by the map f(i, j) -> (i', j') of ``symmetries``."""
+    out = np.empty_like(genomes)
+    out[..., 0], out[..., 1] = f(genomes[..., 0], genomes[..., 1])
+    out[..., 2], out[..., 3] = f(genomes[..., 2], genomes[..., 3])
+    return out
+
+
 def canonical(genomes: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(genomes with every inert fiber replaced by the corner point, fiber masks bool (m, 2, k, n * n))."""
     genomes = genomes.copy()
@@ -166,9 +174,7 @@ def imitate(model, targets: np.ndarray, genomes: np.ndarray, config: ImitationCo
     train = np.setdiff1d(np.arange(len(scaled)), val)
     src, maps = symmetries(n)
     # Every symmetric image of every fiber's endpoints, computed once: (8, m, 2, k, 4).
-    moved = np.stack([np.stack([np.stack([*f(genomes[..., 0], genomes[..., 1])], -1),
-                                np.stack([*f(genomes[..., 2], genomes[..., 3])], -1)], -2).reshape(genomes.shape)
-                      for f in maps])
+    moved = np.stack([map_genomes(genomes, f) for f in maps])
     moved[:, ~masks.any(-1)] = 0  # an inert fiber stays the one corner point in every image
     put = lambda a, dtype=None: th.as_tensor(a, device=dev, dtype=dtype)  # noqa: E731
     t_scaled, t_masks, t_moved, t_src = put(scaled), put(masks), put(moved), put(src)

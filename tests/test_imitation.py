@@ -144,6 +144,12 @@ def test_train_imitates_before_reinforcement_learning(tmp_path):
     found = design(policy, str(tmp_path / "t.npy"))
     assert found["library_error"] < 1e-9 and found["source"] == "library" and found["error"] == found["library_error"]
     assert found["design"] == genome_to_pattern(genome).to_dict()
+    # ... and so is each of its shapes turned or mirrored: the lookup returns the design turned alike.
+    src, maps = symmetries(N)
+    np.save(tmp_path / "turned.npy", shape.ravel()[src[3]].reshape(N, N))
+    found = design(policy, str(tmp_path / "turned.npy"))
+    assert found["library_error"] < 1e-9 and found["source"] == "library"
+    assert found["design"] == genome_to_pattern(mapped(genome, maps[3])).to_dict()
     report = held_out_report(policy, tmp_path / "held", progress=False)
     assert report["library"]["mean_error"] <= max(r["one_shot_error"] for r in report["rows"]) + 10
     assert all(np.isfinite(r["library_error"]) for r in report["rows"])
