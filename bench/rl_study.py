@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from envs.held_out import held_out_set  # noqa: E402
 from envs.targets import TargetDistribution, random_designs  # noqa: E402
-from optim.amortized import library_designs, library_path, one_shot, policy_envs, refine, refine_population  # noqa: E402,E501
+from optim.amortized import nearest_designs, one_shot, refine, refine_population  # noqa: E402
 from optim.imitation import ImitationConfig  # noqa: E402
 from optim.memetic import Memetic, MemeticConfig  # noqa: E402
 from optim.policy import load_policy  # noqa: E402
@@ -198,23 +198,25 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
         one_shot(model, meta, [t.heights], device=args.device)
         singles.append(time.perf_counter() - t1)
     study.update(one_shot_batch_s=batch_s, one_shot_single_s=singles, rows=[])
-    library = library_path(policy)
-    if library is not None:  # the imitation's demonstrations: each target's nearest shape, nothing simulated
-        t0 = time.perf_counter()
-        near = library_designs(library, policy_envs(model, meta, [t.heights for t in targets], device=args.device))
-        study["library_s"] = (time.perf_counter() - t0) / len(targets)
     population = refine_population(args.refine)
+    # The imitation's demonstrations, if any: each target's nearest shapes, nothing simulated.
+    t0 = time.perf_counter()
+    near = nearest_designs(policy, model, meta, [t.heights for t in targets], max(1, population // 4),
+                           device=args.device)
+    if near is not None:
+        study["library_s"] = (time.perf_counter() - t0) / len(targets)
     for t, path, row in zip(targets, paths, shot["rows"]):
         if args.deadline_s and time.perf_counter() - started > args.deadline_s:
             study["cut"] = f"stopped at the deadline ({args.deadline_s} s) after {len(study['rows'])} targets"
             break
         entry = {"name": t.name, "family": t.family, "one_shot": row["error"]}
-        if library is not None:
+        if near is not None:
             entry["library"] = float(near[len(study["rows"])][1][0])
             entry["either"] = min(entry["library"], entry["one_shot"])
         t1 = time.perf_counter()
         found = refine(folder / "refine" / t.name, path, model, meta, budget=args.refine, device=args.device,
-                       resume=(folder / "refine" / t.name).exists(), progress=False, library=library)
+                       resume=(folder / "refine" / t.name).exists(), progress=False,
+                       nearest=None if near is None else near[len(study["rows"])][0])
         entry.update(refined=found["best_error"], refined_s=time.perf_counter() - t1,
                      policy_in_search=found["policy_error"])
         for label, budget, pop in (("scratch_short", args.refine, population), ("scratch", args.search, 48)):

@@ -125,8 +125,7 @@ class TargetDistribution:
         if self._pool is None:
             n = self.spec.diameter_voxels
             designs = random_designs(np.random.default_rng(self.pool_seed), self.pool_size, self.fibers_per_face, n)
-            tops, _ = settled_shapes(designs, self.spec, self.relax, self.device, self.min_relief)
-            self._pool = tops
+            self._pool = settled_shapes(designs, self.spec, self.relax, self.device, self.min_relief)[0]
         return self._pool
 
     def draw(self, family: str, rng: np.random.Generator) -> tuple[np.ndarray, dict]:

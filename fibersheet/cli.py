@@ -328,7 +328,7 @@ def cmd_train(args) -> int:
 def cmd_design(args) -> int:
     import json
 
-    from optim.amortized import design, held_out_report, library_path, refine
+    from optim.amortized import design, held_out_report, nearest_designs, refine, refine_population
     from optim.policy import load_policy
     from sim.fibers import FiberPattern
 
@@ -346,8 +346,10 @@ def cmd_design(args) -> int:
         if args.run is None:
             raise ValueError("--refine runs a search with its own run folder: give it with --run DIR")
         model, meta = load_policy(args.policy)
+        near = nearest_designs(args.policy, model, meta, [args.target], max(1, refine_population(args.refine) // 4),
+                               device=device)
         found = refine(args.run, args.target, model, meta, budget=args.refine, seed=args.seed, device=device,
-                       resume=args.resume, policy_path=args.policy, library=library_path(args.policy))
+                       resume=args.resume, policy_path=args.policy, nearest=None if near is None else near[0][0])
         best = found["designs"][found["best_trial"]]
         result = {"error": found["best_error"], "design": {f: best[f] for f in ("top", "bottom")},
                   "sheet": found["sheet"], "policy_error": found["policy_error"]}

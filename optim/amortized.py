@@ -116,6 +116,15 @@ def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.
     return out
 
 
+def nearest_designs(policy_path, model, meta: dict, targets, count: int = 1, *, device: str = "cpu",
+                    relax: RelaxConfig = RelaxConfig()) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """``library_designs`` for the targets from the library beside ``policy_path``, or None when it has none."""
+    library = library_path(policy_path)
+    if library is None:
+        return None
+    return library_designs(library, policy_envs(model, meta, targets, device=device, relax=relax), count)
+
+
 def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> dict:
     """One deterministic episode of the policy for ``target``: the design, its error, and the time taken."""
     model, meta = load_policy(policy_path)
@@ -126,13 +135,12 @@ def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = Rel
         out["error_eq1"] = row["error_eq1"]
     out = {**out, "source": "policy", "design_s": shot["policy_s"], "total_s": shot["policy_s"] + shot["simulate_s"],
            "sheet": shot["sheet"]}
-    library = library_path(policy_path)
-    if library is not None:
+    t0 = time.perf_counter()
+    near = nearest_designs(policy_path, model, meta, [target], device=device, relax=relax)
+    if near is not None:
         from .evaluate import genome_to_pattern
 
-        t0 = time.perf_counter()
-        envs = policy_envs(model, meta, [target], device=device, relax=relax)
-        genomes, errors = library_designs(library, envs)[0]
+        genomes, errors = near[0]
         out["library_error"] = float(errors[0])
         out["total_s"] += time.perf_counter() - t0
         if errors[0] < out["error"]:  # the library's nearest shape beats the policy's design: it is the answer
@@ -164,12 +172,13 @@ def refine_population(budget: int) -> int:
 
 def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, device: str = "cpu",
            relax: RelaxConfig = RelaxConfig(), resume: bool = False, progress: bool = True,
-           label: str | None = None, policy_path=None, library=None) -> dict:
+           label: str | None = None, policy_path=None, nearest: np.ndarray | None = None) -> dict:
     """The policy's design as the start of the default optimizer's search of ``budget`` sheets (the policy's
     design among them). Half of the first generation comes from the policy (its deterministic design and
-    samples around it); with a ``library`` (``library_path``) a quarter are its designs nearest the target;
-    the rest are the optimizer's own fresh designs. Returns evolve's summary with ``policy_error`` (the
-    policy's design as simulated in the search) and ``policy_design``."""
+    samples around it); with ``nearest``, designs (j, 2, k, 4) best first such as the library's nearest
+    (``nearest_designs``), up to a quarter from them; the rest are the optimizer's own fresh designs.
+    Returns evolve's summary with ``policy_error`` (the policy's design as simulated in the search) and
+    ``policy_design``."""
     from .evaluate import genome_to_pattern
     from .memetic import Memetic, MemeticConfig, design_key
     from .run import evolve, load_checkpoint
@@ -178,9 +187,8 @@ def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, de
         raise ValueError(f"--refine takes a number of sheets (at least 2: a generation of the search), got {budget!r}")
     population = refine_population(budget)
     genomes = policy_designs(model, meta, target, max(0, population // 2 - 1), seed, device=device, relax=relax)
-    if library is not None and population >= 4:
-        envs = policy_envs(model, meta, [target], device=device, relax=relax)
-        genomes = np.concatenate([genomes, library_designs(library, envs, population // 4)[0][0]])
+    if nearest is not None and population >= 4:
+        genomes = np.concatenate([genomes, nearest[:population // 4]])
     config = MemeticConfig(fibers_per_face=meta["fibers_per_face"], population=population,
                            generations=-(-budget // population), trials=1, seed=seed)
     run_dir = Path(run_dir)
@@ -219,23 +227,26 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
         from .evaluate import genome_to_pattern
 
         t0 = time.perf_counter()
-        near = library_designs(library, policy_envs(model, meta, [t.heights for t in targets], device=device,
-                                                    relax=relax))
+        # As many as a refinement takes from the library; the first is the library's one-shot design.
+        count = max(1, refine_population(refine_sheets) // 4) if refine_sheets else 1
+        near = nearest_designs(policy_path, model, meta, [t.heights for t in targets], count, device=device,
+                               relax=relax)
         library_s = (time.perf_counter() - t0) / len(targets)
     t0 = time.perf_counter()
     one_shot(model, meta, [targets[0].heights], device=device, relax=relax)  # one design, as a user would ask
     single_s = time.perf_counter() - t0
     rows = []
-    for t, path, row in zip(targets, paths, shot["rows"]):
+    for i, (t, path, row) in enumerate(zip(targets, paths, shot["rows"])):
         entry = {"name": t.name, "family": t.family, "target": str(path), "one_shot_error": row["error"],
                  "one_shot_design": row["design"], "converged": row["converged"]}
         if library is not None:
-            genomes, errors = near[len(rows)]
+            genomes, errors = near[i]
             entry.update(library_error=float(errors[0]), library_design=genome_to_pattern(genomes[0]).to_dict())
         if refine_sheets:
             found = refine(out / "refine" / t.name, str(path), model, meta, budget=refine_sheets, seed=seed,
                            device=device, relax=relax, resume=resume and (out / "refine" / t.name).exists(),
-                           progress=progress, label=f"refine {t.name}", policy_path=policy_path, library=library)
+                           progress=progress, label=f"refine {t.name}", policy_path=policy_path,
+                           nearest=None if library is None else near[i][0])
             best = found["designs"][found["best_trial"]]
             entry.update(refined_error=found["best_error"], refined_design={f: best[f] for f in ("top", "bottom")},
                          refine_sheets=found["evaluations"], policy_error_in_search=found["policy_error"])

@@ -10,9 +10,9 @@ import torch
 
 import optim.rl as rl
 from envs.sb3 import SB3VecEnv
-from optim.amortized import design, held_out_report, library_path, one_shot, refine
+from optim.amortized import design, held_out_report, library_path, nearest_designs, one_shot, refine
 from optim.evaluate import genome_to_pattern
-from optim.imitation import ImitationConfig, canonical, imitate, symmetries
+from optim.imitation import ImitationConfig, canonical, imitate, map_genomes, symmetries
 from optim.policy import load_policy, one_torch_thread
 from optim.rl import RLConfig, train
 from sim import SheetSpec, simulate
@@ -22,24 +22,17 @@ TINY = SheetSpec(diameter_voxels=15)
 N = TINY.diameter_voxels
 
 
-def mapped(genome, f):
-    out = genome.copy()
-    out[..., 0], out[..., 1] = f(genome[..., 0], genome[..., 1])
-    out[..., 2], out[..., 3] = f(genome[..., 2], genome[..., 3])
-    return out
-
-
 def test_the_grid_symmetries_map_a_design_and_its_shape_onto_another_design_and_its_shape():
     src, maps = symmetries(N)
     genome = np.array([[[0, 3, 14, 9], [2, 2, 9, 12]], [[5, 0, 11, 14], [1, 7, 13, 7]]])
-    tops = simulate([genome_to_pattern(mapped(genome, f)) for f in maps], spec=TINY).top
+    tops = simulate([genome_to_pattern(map_genomes(genome, f)) for f in maps], spec=TINY).top
     span = np.nanmax(tops[0]) - np.nanmin(tops[0])
     assert span > 1e-3
     for s in range(8):
         # The image's heights are the original's, moved: the physics is the same along x and y.
         np.testing.assert_allclose(tops[s].ravel(), tops[0].ravel()[src[s]], atol=1e-3 * span)  # the settle tolerance
         for fiber in np.concatenate([genome.reshape(-1, 4), [[0, 7, 14, 7], [3, 3, 11, 11], [0, 0, 0, 0]]]):
-            moved = mapped(fiber[None], maps[s])[0]
+            moved = map_genomes(fiber[None], maps[s])[0]
             assert (fiber_mask(moved, N).ravel() == fiber_mask(fiber, N).ravel()[src[s]]).all()
     assert len({tuple(row) for row in src}) == 8  # eight different images
 
@@ -149,7 +142,7 @@ def test_train_imitates_before_reinforcement_learning(tmp_path):
     np.save(tmp_path / "turned.npy", shape.ravel()[src[3]].reshape(N, N))
     found = design(policy, str(tmp_path / "turned.npy"))
     assert found["library_error"] < 1e-9 and found["source"] == "library"
-    assert found["design"] == genome_to_pattern(mapped(genome, maps[3])).to_dict()
+    assert found["design"] == genome_to_pattern(map_genomes(genome, maps[3])).to_dict()
     report = held_out_report(policy, tmp_path / "held", progress=False)
     assert report["library"]["mean_error"] <= max(r["one_shot_error"] for r in report["rows"]) + 10
     assert all(np.isfinite(r["library_error"]) for r in report["rows"])
@@ -158,7 +151,7 @@ def test_train_imitates_before_reinforcement_learning(tmp_path):
     model, meta = load_policy(policy)
     with pytest.raises(ValueError, match="at least 2"):
         refine(tmp_path / "one", str(tmp_path / "t.npy"), model, meta, budget=1, progress=False)
-    refine(tmp_path / "refine", str(tmp_path / "t.npy"), model, meta, budget=20, library=library_path(policy),
-           progress=False)
+    near = nearest_designs(policy, model, meta, [str(tmp_path / "t.npy")], 1)
+    refine(tmp_path / "refine", str(tmp_path / "t.npy"), model, meta, budget=20, nearest=near[0][0], progress=False)
     start = json.loads((tmp_path / "refine" / "policy.json").read_text())["initial_designs"]
     assert genome.tolist() in start
