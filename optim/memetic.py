@@ -12,7 +12,11 @@ designs fiber by fiber. Three more are steered by a curvature guide (``curvature
 the sheet up along itself and a bottom fiber down, so the principal curvatures the target still lacks say
 where a fiber is missing, on which face and along which direction ('add', 'add_axis'), or which fiber
 works against it ('remove'); the guide also decides which fiber the other moves change. A ``polish``
-share of every generation tries the best design's untried one-voxel neighbours. When a trial's best has
+share of every generation tries the best design's untried one-voxel neighbours. Every simulated child that
+differs from the best in one fiber is kept as the exact change it made to the heights; such changes to
+fibers apart often add up to within about a tenth (fibers side by side interact more), so a ``combine`` share of each generation is the best design with the
+sets of two to four kept changes whose summed effect is predicted closest to the target (a change that alone
+makes things worse often completes another, which no single move finds). When a trial's best has
 not improved for ``patience`` generations the pool restarts from fresh designs (the best so far is kept
 apart and reported); fresh designs come from three priors (the paper's uniform draw, rows and columns,
 and the guide on the flat sheet).
@@ -55,6 +59,14 @@ SWAP_FIBERS = 1024
 SWAP_OUTPUTS = 1200
 SWAP_GREEDY = 4
 SWAP_DEPTH = 3
+# Combining: the simulated one-fiber changes of the best design (its polish neighbours, its one-swap
+# children...) are kept, COMBINE_MEMORY at most, as the exact change each made to the heights; on this sheet
+# such changes add up to within about a tenth, so sets of up to COMBINE_DEPTH of them are ranked by their
+# summed changes.
+COMBINE_MEMORY = 256
+COMBINE_DEPTH = 4
+# Candidate kinds: drawn by the moves, swaps chosen by the surrogate, combinations of simulated changes.
+MOVED, SWAPPED, COMBINED = 0, 1, 2
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,7 +77,8 @@ class MemeticConfig(SearchConfig):
     sheet simulated, of which a surrogate fitted to the trial's simulated sheets picks the ones to simulate
     (1: none, every drawn child is simulated); swap: the share of the candidates that are the best pool
     designs with one to three fibers replaced by those the surrogate predicts best, from a fresh catalog of
-    fibers (only with screening, once the surrogate has data)."""
+    fibers (only with screening, once the surrogate has data); combine: the share that is the best design
+    with two to four of its simulated one-fiber changes together, picked by their summed effect."""
 
     population: int = 48
     generations: int = 50
@@ -74,6 +87,7 @@ class MemeticConfig(SearchConfig):
     polish: float = 0.25
     screen: int = 4
     swap: float = 0.5
+    combine: float = 0.125
 
     def __post_init__(self):
         super().__post_init__()
@@ -90,6 +104,9 @@ class MemeticConfig(SearchConfig):
         if not 0 <= self.swap <= 1 - self.polish:
             raise ValueError(f"swap must be a fraction in [0, 1 - polish] ({1 - self.polish:g}), got {self.swap!r} "
                              "(polish and swap are shares of one generation: lower one to raise the other)")
+        if not 0 <= self.combine <= 1 - self.polish - self.swap:
+            raise ValueError(f"combine must be a fraction in [0, 1 - polish - swap] ({1 - self.polish - self.swap:g}), "
+                             f"got {self.combine!r} (polish, swap and combine are shares of one generation)")
 
 
 def design_key(genome: np.ndarray, n: int) -> bytes:
@@ -348,6 +365,109 @@ def neighbours(genome: np.ndarray, n: int) -> np.ndarray:
     return np.stack(out)
 
 
+def changed_slot(child: np.ndarray, parent: np.ndarray) -> tuple[int, int] | None:
+    """(face, slot) of the one fiber in which ``child`` differs from ``parent`` (2, k, 4), or None."""
+    differ = np.argwhere(np.any(child != parent, axis=-1))
+    return (int(differ[0, 0]), int(differ[0, 1])) if len(differ) == 1 else None
+
+
+def output_voxels(n: int) -> np.ndarray:
+    """Indices into the disc's voxels (row-major) at which the surrogate's and the combinations' errors are
+    read: all of them, or SWAP_OUTPUTS spread evenly over a large disc."""
+    q = int(disc_mask(n).sum())
+    return np.linspace(0, q - 1, min(q, SWAP_OUTPUTS)).astype(int)
+
+
+def flattener(evaluator: Evaluator, outputs: np.ndarray):
+    """What the error ignores, removed from heights (..., q') at ``outputs``: the best plane for aligned
+    targets, nothing for the literal Eq. 1. Linear, so it commutes with sums of changes."""
+    n = evaluator.spec.diameter_voxels
+    if evaluator.align == "plane":
+        basis = plane_basis(n, disc_mask(n))[outputs]
+        return lambda v: remove_plane(v, basis)
+    return lambda v: v
+
+
+@dataclass
+class Changes:
+    """The simulated one-fiber changes of ``base`` (2, k, 4), a trial's best design: replacing fiber
+    ``slots`` (M, 2: face, slot) by ``fibers`` (M, 4) changed its heights at the output voxels by ``delta``
+    (M, q') float32, metres. Exact for the base they were simulated on; carried to a new base for the fibers
+    it kept (interactions between fibers then neglected)."""
+
+    base: np.ndarray
+    slots: np.ndarray
+    fibers: np.ndarray
+    delta: np.ndarray
+
+    def key(self, child: np.ndarray) -> tuple | None:
+        """(face, slot, *fiber) of the one change that makes ``child`` from the base, or None."""
+        slot = changed_slot(child, self.base)
+        return None if slot is None else (*slot, *child[slot].tolist())
+
+    def add(self, slot, fiber, delta):
+        self.slots = np.concatenate([self.slots, [slot]])[-COMBINE_MEMORY:]
+        self.fibers = np.concatenate([self.fibers, [fiber]])[-COMBINE_MEMORY:]
+        self.delta = np.concatenate([self.delta, delta[None].astype(np.float32)])[-COMBINE_MEMORY:]
+
+    def rebase(self, base: np.ndarray) -> Changes:
+        """The changes as seen from a new best design. If it is one of them, those of its fiber become
+        exact differences; the others keep their fiber's changes, and a change it already holds goes."""
+        differ = np.any(base != self.base, axis=-1)
+        face, slot = self.slots[:, 0], self.slots[:, 1]
+        keep, delta = ~differ[face, slot], self.delta.copy()
+        made = changed_slot(base, self.base)
+        if made is not None:
+            on = (face == made[0]) & (slot == made[1])
+            hit = np.flatnonzero(on & np.all(self.fibers == base[made], axis=1))
+            if len(hit):
+                delta[on] -= delta[hit[-1]]
+                keep |= on
+        keep &= ~np.all(self.fibers == base[face, slot], axis=1)
+        return Changes(base.copy(), self.slots[keep], self.fibers[keep], delta[keep])
+
+
+def combined_children(changes: Changes, residual: np.ndarray, count: int) -> list[np.ndarray]:
+    """Up to ``count`` designs, each the base with two to COMBINE_DEPTH of the changes (one per fiber
+    slot), ranked by how close their summed heights change brings ``residual`` (q': base heights less
+    target, what the error ignores removed, as from the changes) to zero in L1. Every pair is scored (on
+    this sheet a change that alone makes things worse often completes another); the best pairs are then
+    carried on greedily, a change at a time, while the prediction improves."""
+    m = len(changes.slots)
+    if m < 2 or count <= 0:
+        return []
+    k = changes.base.shape[1]
+    slot_ids = changes.slots[:, 0] * k + changes.slots[:, 1]
+    after = residual[None] + changes.delta  # (m, q')
+    pairs = np.full((m, m), np.inf, np.float32)
+    for i in range(m - 1):
+        pairs[i, i + 1:] = np.abs(after[i][None] + changes.delta[i + 1:]).sum(axis=1)
+    pairs[slot_ids[:, None] == slot_ids[None, :]] = np.inf
+    ranked = []  # (predicted L1, chosen change indices)
+    for flat in np.argsort(pairs, axis=None, kind="stable")[:count]:
+        i, j = divmod(int(flat), m)
+        if not np.isfinite(pairs[i, j]):
+            break
+        chosen, score, r = [i, j], pairs[i, j], after[i] + changes.delta[j]
+        ranked.append((score, list(chosen)))
+        for _ in range(COMBINE_DEPTH - 2):
+            more = np.abs(r[None] + changes.delta).sum(axis=1)
+            more[np.isin(slot_ids, slot_ids[chosen])] = np.inf
+            g = int(np.argmin(more))
+            if not more[g] < score:
+                break
+            chosen, score, r = chosen + [g], more[g], r + changes.delta[g]
+            ranked.append((score, list(chosen)))
+    ranked.sort(key=lambda item: item[0])
+    children = []
+    for _, chosen in ranked[:count]:
+        child = changes.base.copy()
+        for c in chosen:
+            child[tuple(changes.slots[c])] = changes.fibers[c]
+        children.append(child)
+    return children
+
+
 def swap_catalog(rng: np.random.Generator, n: int, size: int) -> np.ndarray:
     """(size, 4) candidate fibers: half drawn as the paper draws them, half rows and columns, and the
     inert fiber (a swap to it drops a fiber) where the grid has one."""
@@ -429,6 +549,7 @@ class MemeticState:
     evaluations: int
     pending: list | None = None  # a proposed generation's (kids, parents, moves, features) per trial
     data: list | None = None  # per trial: the surrogate's (features float16 (m, p), disc heights float32 (m, q))
+    changes: list | None = None  # per trial: the best design's simulated one-fiber ``Changes``, or None
 
 
 class Memetic:
@@ -481,9 +602,9 @@ class Memetic:
         order = np.argsort(errors, kind="stable")
         weights = self._weights(state.successes[t], state.uses[t])
         guides = {}
-        kids, parents, moves, swaps, seen = [], [], [], [], set()
+        kids, parents, moves, kinds, seen = [], [], [], [], set()
 
-        def take(child, parent, used, swap=False) -> bool:
+        def take(child, parent, used, kind=MOVED) -> bool:
             """Add the child unless its sheet was simulated already or is in this generation."""
             key = design_key(child, n)
             if key in memo or key in seen:
@@ -492,18 +613,28 @@ class Memetic:
             kids.append(child)
             parents.append(parent)
             moves.append(used)
-            swaps.append(swap)
+            kinds.append(kind)
             return True
 
         if state.generation < 0 and self.initial is not None:
             for child in self.initial:
                 take(child, -1, [])
         if len(pool):
-            # The best's untried one-voxel neighbours, in a random order, fill the polish share.
             best = int(order[0])
+            if c.combine > 0:
+                self._combine(t, state, evaluator, best, int(c.combine * c.population), take)
+            # The best's untried one-voxel neighbours, in a random order, fill the polish share.
+            polish = len(kids) + int(c.polish * count)
             near = neighbours(pool[best], n)
-            for child in near[rng.permutation(len(near))]:
-                if len(kids) >= int(c.polish * count):
+            near = near[rng.permutation(len(near))]
+            changes = state.changes[t] if state.changes else None
+            if changes is not None and np.array_equal(changes.base, pool[best]) and len(changes.slots):
+                # Those whose change is not yet known first: each one simulated is a change to combine.
+                known = set(map(tuple, np.concatenate([changes.slots, changes.fibers], axis=1).tolist()))
+                seen_before = [changes.key(g) in known for g in near]
+                near = near[np.argsort(seen_before, kind="stable")]
+            for child in near:
+                if len(kids) >= polish:
                     break
                 take(child, best, [])
             if model is not None and c.swap > 0:
@@ -527,21 +658,33 @@ class Memetic:
                     break
             else:  # a pool whose every neighbour was simulated already: a fresh design instead
                 take(self._fresh(rng, flat, n), -1, [])
-        return np.stack(kids), parents, moves, np.array(swaps)
+        return np.stack(kids), parents, moves, np.array(kinds)
+
+    def _combine(self, t, state, evaluator, best, quota, take):
+        """Offer ``take`` up to ``quota`` combinations of the best design's simulated one-fiber changes."""
+        changes = state.changes[t] if state.changes else None
+        if changes is None or not np.array_equal(changes.base, state.pool[t][best]):
+            return
+        n = evaluator.spec.diameter_voxels
+        outputs = output_voxels(n)
+        disc = disc_mask(n)
+        flatten = flattener(evaluator, outputs)
+        residual = flatten((state.pool_tops[t][best][disc] - evaluator.target[disc])[outputs]).astype(np.float32)
+        flat = Changes(changes.base, changes.slots, changes.fibers, flatten(changes.delta).astype(np.float32))
+        given = 0
+        for child in combined_children(flat, residual, 2 * quota):
+            if given >= quota:
+                break
+            given += take(child, best, [], kind=COMBINED)
 
     def _swaps(self, t, state, evaluator, model, order, quota, take):
         """Offer ``take`` up to ``quota`` swap children: half of the best pool design, the rest of the next
         two."""
         n, rng = evaluator.spec.diameter_voxels, state.rngs[t]
         disc = disc_mask(n)
-        q = int(disc.sum())
-        outputs = np.linspace(0, q - 1, min(q, SWAP_OUTPUTS)).astype(int)
+        outputs = output_voxels(n)
         target = evaluator.target[disc][outputs]
-        if evaluator.align == "plane":
-            basis = plane_basis(n, disc)[outputs]
-            flatten = lambda v: remove_plane(v, basis)  # noqa: E731
-        else:
-            flatten = lambda v: v  # noqa: E731
+        flatten = flattener(evaluator, outputs)
         fibers = swap_catalog(rng, n, SWAP_FIBERS)
         gain = fiber_effects(model, fiber_features(fibers, n), outputs, flatten)  # once for every parent
         parents = [int(j) for j in order[:3]]
@@ -558,7 +701,7 @@ class Memetic:
                                        flatten, n, 2 * share):
                 if given >= share:
                     break
-                given += take(child, j, [], swap=True)
+                given += take(child, j, [], kind=SWAPPED)
 
     def start(self, evaluator: Evaluator) -> MemeticState:
         return self.step(self.start_state(evaluator), evaluator)
@@ -592,18 +735,19 @@ class Memetic:
             data = state.data[t]
             screening = c.screen > 1 and len(state.pool[t]) and data is not None and len(data[0]) >= 2 * c.population
             model = ShapeModel(*data) if screening else None
-            kids, parents, moves, swaps = self._children(t, state, evaluator, c.screen * c.population if screening
+            kids, parents, moves, kinds = self._children(t, state, evaluator, c.screen * c.population if screening
                                                          else c.population, model)
             features = bond_features(kids, n) if c.screen > 1 else None
             if screening:
-                pick = self._screen(t, state, evaluator, model, kids, parents, features, swaps)
+                pick = self._screen(t, state, evaluator, model, kids, parents, features, kinds)
                 kids, features = kids[pick], features[pick]
                 parents, moves = [parents[i] for i in pick], [moves[i] for i in pick]
             state.pending.append((kids, parents, moves, features))
         return np.concatenate([kids for kids, *_ in state.pending])
 
-    def _screen(self, t, state, evaluator, model, kids, parents, features, swaps) -> np.ndarray:
-        """Indices of the population candidates to simulate: the swap share of the generation from the swap
+    def _screen(self, t, state, evaluator, model, kids, parents, features, kinds) -> np.ndarray:
+        """Indices of the population candidates to simulate: every combination (built on simulated changes,
+        so better predicted than the surrogate could); the swap share of the generation from the swap
         candidates, by the surrogate; the rest from the other candidates, the surrogate's best and EXPLORE of
         them drawn from the others. The swaps were chosen by the same model, so their predictions are
         biased low: ranked among the others they would crowd out the one-voxel fixes near a good design."""
@@ -618,9 +762,12 @@ class Memetic:
             heights[have] += offset[parents[have]]
         errors = simulation_error(full_tops(heights, n), evaluator.target, align=evaluator.align)
         order = np.argsort(errors, kind="stable")
-        ranked = order[swaps[order]]
-        own = ranked[:int(round(c.swap * c.population))]
-        order = np.concatenate([order[~swaps[order]], ranked[len(own):]])  # leftover swaps only if others run out
+        combined = np.flatnonzero(kinds == COMBINED)
+        order = order[kinds[order] != COMBINED]
+        swaps = kinds[order] == SWAPPED
+        ranked = order[swaps]
+        own = np.concatenate([combined, ranked[:int(round(c.swap * c.population))]]).astype(int)
+        order = np.concatenate([order[~swaps], ranked[len(own) - len(combined):]])  # leftover swaps last
         count = c.population - len(own)
         trusted = int(round((1 - EXPLORE) * count))
         rest = state.rngs[t].choice(order[trusted:], size=count - trusted, replace=False)
@@ -629,6 +776,8 @@ class Memetic:
     def absorb(self, state: MemeticState, scores, n: int) -> MemeticState:
         c = self.config
         made, state.pending = state.pending, None
+        if getattr(state, "changes", None) is None:  # a state from before combining had none
+            state.changes = [None] * c.trials
         state.successes *= DECAY
         state.uses *= DECAY
         for t, (kids, parents, moves, features) in enumerate(made):
@@ -642,6 +791,8 @@ class Memetic:
                 state.data[t] = (x[-MEMORY:], y[-MEMORY:])
             for kid, err in zip(kids, errors):
                 state.memo[t][design_key(kid, n)] = float(err)
+            if c.combine > 0:
+                self._record_changes(state, t, kids, parents, errors, tops, n)
             for parent, used, err in zip(parents, moves, errors):
                 if parent >= 0:
                     won = float(err < state.pool_errors[t][parent])
@@ -649,12 +800,33 @@ class Memetic:
                         state.uses[t, i] += 1.0 / len(used)
                         state.successes[t, i] += won / len(used)
             self._select(state, t, kids, errors, tops)
+            if c.combine > 0 and state.changes[t] is not None:
+                # The pool is sorted, so its first design is the best, which the next generation combines on.
+                state.changes[t] = state.changes[t].rebase(state.pool[t][0]) if len(state.pool[t]) else None
         state.generation += 1
         state.evaluations += len(scores.errors)
         record_history(state.history, state.generation, state.best_errors,
                        np.stack([scores.errors[t * c.population:(t + 1) * c.population] for t in range(c.trials)]),
                        state.evaluations)
         return state
+
+    def _record_changes(self, state, t, kids, parents, errors, tops, n):
+        """Keep the exact heights change of every simulated child that differs from the best design in one
+        fiber."""
+        if not len(state.pool[t]):
+            return
+        best = int(np.argmin(state.pool_errors[t]))
+        base, changes = state.pool[t][best], state.changes[t]
+        if changes is None or not np.array_equal(changes.base, base):
+            changes = Changes(base.copy(), np.zeros((0, 2), np.int64), np.zeros((0, 4), np.int64),
+                              np.zeros((0, len(output_voxels(n))), np.float32))
+        disc, outputs = disc_mask(n), output_voxels(n)
+        here = state.pool_tops[t][best][disc][outputs]
+        for kid, parent, err, top in zip(kids, parents, errors, tops):
+            slot = changed_slot(kid, base) if parent == best and np.isfinite(err) else None
+            if slot is not None:
+                changes.add(slot, kid[slot], top[disc][outputs] - here)
+        state.changes[t] = changes
 
     def _select(self, state, t, kids, errors, tops):
         """(pool + children) -> the best ``elites`` (all distinct, since every child is new); restart on a stall."""
