@@ -14,12 +14,12 @@ where a fiber is missing, on which face and along which direction ('add', 'add_a
 works against it ('remove'); the guide also decides which fiber the other moves change. A ``polish``
 share of every generation tries the best design's untried one-voxel neighbours. Every simulated child that
 differs from the best in one fiber is kept as the exact change it made to the heights; such changes to
-fibers apart often add up to within about a tenth (fibers side by side interact more), so a ``combine`` share of each generation is the best design with the
-sets of two to four kept changes whose summed effect is predicted closest to the target (a change that alone
-makes things worse often completes another, which no single move finds). When a trial's best has
-not improved for ``patience`` generations the pool restarts from fresh designs (the best so far is kept
-apart and reported); fresh designs come from three priors (the paper's uniform draw, rows and columns,
-and the guide on the flat sheet).
+fibers apart often add up to within about a tenth (fibers side by side interact more), so a ``combine``
+share of each generation is the best design with the sets of two to four kept changes whose summed effect
+is predicted closest to the target (a change that alone makes things worse often completes another, which
+no single move finds). When a trial's best has not improved for ``patience`` generations the pool restarts
+from fresh designs (the best so far is kept apart and reported); fresh designs come from three priors (the
+paper's uniform draw, rows and columns, and the guide on the flat sheet).
 
 Two genomes that put fibers on the same voxels are the same sheet, so designs are keyed by their fiber
 masks: no sheet is simulated twice, and every generation simulates exactly ``population`` new sheets per
