@@ -400,15 +400,17 @@ class Changes:
     fibers: np.ndarray
     delta: np.ndarray
 
-    def key(self, child: np.ndarray) -> tuple | None:
-        """(face, slot, *fiber) of the one change that makes ``child`` from the base, or None."""
-        slot = changed_slot(child, self.base)
-        return None if slot is None else (*slot, *child[slot].tolist())
+    def knows(self, children: np.ndarray) -> list[bool]:
+        """For each of ``children`` (M, 2, k, 4): whether the one change that makes it from the base is kept."""
+        known = set(map(tuple, np.concatenate([self.slots, self.fibers], axis=1).tolist()))
+        slots = [changed_slot(child, self.base) for child in children]
+        return [s is not None and (*s, *child[s].tolist()) in known for s, child in zip(slots, children)]
 
-    def add(self, slot, fiber, delta):
-        self.slots = np.concatenate([self.slots, [slot]])[-COMBINE_MEMORY:]
-        self.fibers = np.concatenate([self.fibers, [fiber]])[-COMBINE_MEMORY:]
-        self.delta = np.concatenate([self.delta, delta[None].astype(np.float32)])[-COMBINE_MEMORY:]
+    def add(self, slots, fibers, delta):
+        """Keep more changes (slots (M, 2), fibers (M, 4), delta (M, q')), the latest COMBINE_MEMORY."""
+        self.slots = np.concatenate([self.slots, np.reshape(slots, (-1, 2))])[-COMBINE_MEMORY:]
+        self.fibers = np.concatenate([self.fibers, np.reshape(fibers, (-1, 4))])[-COMBINE_MEMORY:]
+        self.delta = np.concatenate([self.delta, np.asarray(delta, np.float32)])[-COMBINE_MEMORY:]
 
     def rebase(self, base: np.ndarray) -> Changes:
         """The changes as seen from a new best design. If it is one of them, those of its fiber become
@@ -627,12 +629,10 @@ class Memetic:
             polish = len(kids) + int(c.polish * count)
             near = neighbours(pool[best], n)
             near = near[rng.permutation(len(near))]
-            changes = state.changes[t] if state.changes else None
-            if changes is not None and np.array_equal(changes.base, pool[best]) and len(changes.slots):
+            changes = self._kept_changes(state, t, best)
+            if changes is not None and len(changes.slots):
                 # Those whose change is not yet known first: each one simulated is a change to combine.
-                known = set(map(tuple, np.concatenate([changes.slots, changes.fibers], axis=1).tolist()))
-                seen_before = [changes.key(g) in known for g in near]
-                near = near[np.argsort(seen_before, kind="stable")]
+                near = near[np.argsort(changes.knows(near), kind="stable")]
             for child in near:
                 if len(kids) >= polish:
                     break
@@ -660,10 +660,16 @@ class Memetic:
                 take(self._fresh(rng, flat, n), -1, [])
         return np.stack(kids), parents, moves, np.array(kinds)
 
+    @staticmethod
+    def _kept_changes(state, t, best) -> Changes | None:
+        """Trial t's kept changes if they are of pool design ``best`` (a state from before combining has none)."""
+        changes = (getattr(state, "changes", None) or [None] * (t + 1))[t]
+        return changes if changes is not None and np.array_equal(changes.base, state.pool[t][best]) else None
+
     def _combine(self, t, state, evaluator, best, quota, take):
         """Offer ``take`` up to ``quota`` combinations of the best design's simulated one-fiber changes."""
-        changes = state.changes[t] if state.changes else None
-        if changes is None or not np.array_equal(changes.base, state.pool[t][best]):
+        changes = self._kept_changes(state, t, best)
+        if changes is None:
             return
         n = evaluator.spec.diameter_voxels
         outputs = output_voxels(n)
@@ -820,12 +826,14 @@ class Memetic:
         if changes is None or not np.array_equal(changes.base, base):
             changes = Changes(base.copy(), np.zeros((0, 2), np.int64), np.zeros((0, 4), np.int64),
                               np.zeros((0, len(output_voxels(n))), np.float32))
-        disc, outputs = disc_mask(n), output_voxels(n)
-        here = state.pool_tops[t][best][disc][outputs]
-        for kid, parent, err, top in zip(kids, parents, errors, tops):
-            slot = changed_slot(kid, base) if parent == best and np.isfinite(err) else None
-            if slot is not None:
-                changes.add(slot, kid[slot], top[disc][outputs] - here)
+        slots = [changed_slot(kid, base) if parent == best and np.isfinite(err) else None
+                 for kid, parent, err in zip(kids, parents, errors)]
+        one = [i for i, slot in enumerate(slots) if slot is not None]
+        if one:
+            outputs = disc_mask(n).ravel().nonzero()[0][output_voxels(n)]
+            heights = tops.reshape(len(tops), -1)[:, outputs]
+            here = state.pool_tops[t][best].ravel()[outputs]
+            changes.add([slots[i] for i in one], [kids[i][slots[i]] for i in one], heights[one] - here)
         state.changes[t] = changes
 
     def _select(self, state, t, kids, errors, tops):
