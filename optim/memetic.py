@@ -17,9 +17,11 @@ differs from the best in one fiber is kept as the exact change it made to the he
 fibers apart often add up to within about a tenth (fibers side by side interact more), so a ``combine``
 share of each generation is the best design with the sets of two to four kept changes whose summed effect
 is predicted closest to the target (a change that alone makes things worse often completes another, which
-no single move finds). When a trial's best has not improved for ``patience`` generations the pool restarts
-from fresh designs (the best so far is kept apart and reported); fresh designs come from three priors (the
-paper's uniform draw, rows and columns, and the guide on the flat sheet).
+no single move finds). The pool holds one design per niche: a design that shares most of its fiber
+voxels with a better one is left out, so the moves work on several basins at once while the polish and the
+combinations work on the best. When a trial's best has not improved for ``patience`` generations the pool
+restarts from fresh designs (the best so far is kept apart and reported); fresh designs come from three
+priors (the paper's uniform draw, rows and columns, and the guide on the flat sheet).
 
 Two genomes that put fibers on the same voxels are the same sheet, so designs are keyed by their fiber
 masks: no sheet is simulated twice, and every generation simulates exactly ``population`` new sheets per
@@ -78,7 +80,9 @@ class MemeticConfig(SearchConfig):
     (1: none, every drawn child is simulated); swap: the share of the candidates that are the best pool
     designs with one to three fibers replaced by those the surrogate predicts best, from a fresh catalog of
     fibers (only with screening, once the surrogate has data); combine: the share that is the best design
-    with two to four of its simulated one-fiber changes together, picked by their summed effect."""
+    with two to four of its simulated one-fiber changes together, picked by their summed effect; niche: the
+    pool keeps no design that shares more than this share of its fiber voxels with a better one in the pool
+    (0: the pool is the best designs however alike), so that several basins are worked on at once."""
 
     population: int = 48
     generations: int = 50
@@ -88,6 +92,7 @@ class MemeticConfig(SearchConfig):
     screen: int = 4
     swap: float = 0.5
     combine: float = 0.125
+    niche: float = 0.5
 
     def __post_init__(self):
         super().__post_init__()
@@ -104,6 +109,9 @@ class MemeticConfig(SearchConfig):
         if not 0 <= self.swap <= 1 - self.polish:
             raise ValueError(f"swap must be a fraction in [0, 1 - polish] ({1 - self.polish:g}), got {self.swap!r} "
                              "(polish and swap are shares of one generation: lower one to raise the other)")
+        if not (isinstance(self.niche, (int, float)) and 0 <= self.niche < 1):
+            raise ValueError(f"niche must be a fraction in [0, 1) (0: the pool is the best designs, however alike), "
+                             f"got {self.niche!r}")
         if not 0 <= self.combine <= 1 - self.polish - self.swap:
             raise ValueError(f"combine must be a fraction in [0, 1 - polish - swap] ({1 - self.polish - self.swap:g}), "
                              f"got {self.combine!r} (polish, swap and combine are shares of one generation)")
@@ -116,6 +124,26 @@ def design_key(genome: np.ndarray, n: int) -> bytes:
         for fiber in genome[face]:
             masks[face] |= fiber_mask(fiber, n)
     return np.packbits(masks).tobytes()
+
+
+def distinct(genomes: np.ndarray, n: int, count: int, niche: float) -> np.ndarray:
+    """Indices of up to ``count`` of ``genomes`` (M, 2, k, 4), best first, taken in order, skipping any whose
+    fiber voxels overlap a taken one's by more than ``niche`` (shared over either's, the Jaccard index, on
+    both faces together); niche 0 takes the first ``count``."""
+    if niche <= 0 or len(genomes) == 0:
+        return np.arange(min(count, len(genomes)))
+    bits = np.unpackbits(np.stack([np.frombuffer(design_key(g, n), np.uint8) for g in genomes]), axis=1)
+    bits = bits.astype(bool)
+    kept = []
+    for i in range(len(genomes)):
+        if len(kept) == count:
+            break
+        if kept:
+            shared = (bits[kept] & bits[i]).sum(axis=1) / np.maximum((bits[kept] | bits[i]).sum(axis=1), 1)
+            if np.any(shared > niche):
+                continue
+        kept.append(i)
+    return np.array(kept, np.int64)
 
 
 def inert_fiber(n: int) -> np.ndarray:
@@ -841,8 +869,9 @@ class Memetic:
         genomes = np.concatenate([state.pool[t], kids])
         errs = np.concatenate([state.pool_errors[t], errors])
         tps = np.concatenate([state.pool_tops[t], tops])
-        keep = np.argsort(errs, kind="stable")[: self.config.elites]
-        keep = keep[np.isfinite(errs[keep])]
+        order = np.argsort(errs, kind="stable")
+        order = order[np.isfinite(errs[order])]
+        keep = order[distinct(genomes[order], state.pool_tops[t].shape[-1], self.config.elites, self.config.niche)]
         best = int(np.argmin(errors))
         if errors[best] < state.best_errors[t]:
             state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[best], kids[best], tops[best]

@@ -16,6 +16,7 @@ from optim.memetic import (
     combined_children,
     curvature_need,
     design_key,
+    distinct,
     extend_to_rim,
     fiber_effects,
     neighbours,
@@ -135,12 +136,12 @@ def test_trials_are_independent(axis_target):
 
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
-    design itself (under 1 %). With the default search (screened, with swaps and combining) seed 7 reaches
-    0 % at 240 sheets; of seeds 0-11, seeds 1, 7 and 9 get under 1 % within 480 sheets and the others stall
-    at 1.9 % in a basin where both fibers are a voxel off centre and a short spare fiber beside each
-    compensates. Leaving it takes four changes at once, whose effects do not add up on this small sheet, so
-    neither the swaps nor the combinations see it (without swaps seeds 1 and 2 of 0-3 reach 0 %;
-    unscreened, all four within 288)."""
+    design itself (under 1 %). With the default search (screened, with swaps, combining and niches) seed 7
+    reaches 0 % at 240 sheets, seeds 0 and 1 within 480, and seed 9 stalls at 1.9 % in a basin where both
+    fibers are a voxel off centre and a short spare fiber beside each compensates (without niches seeds 1,
+    7 and 9 of 0-11 got under 1 % within 480 sheets). Leaving it takes four changes at once, whose effects
+    do not add up on this small sheet, so neither the swaps nor the combinations see it (without swaps
+    seeds 1 and 2 of 0-3 reach 0 %; unscreened, all four within 288)."""
     design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
     target = simulate(design, spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
@@ -169,7 +170,24 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(polish=0.75)  # the default swap share no longer fits: the message says what to lower
     with pytest.raises(ValueError, match=r"combine must be a fraction in \[0, 1 - polish - swap\] \(0.25\)"):
         MemeticConfig(combine=0.5)
+    with pytest.raises(ValueError, match=r"niche must be a fraction in \[0, 1\)"):
+        MemeticConfig(niche=1.0)
     assert MemeticConfig(population=4).elites == 4
+
+
+def test_the_pool_keeps_one_design_per_niche():
+    """The best design is always kept; a design that shares most of its fiber voxels with a better kept one
+    is skipped, however good; one unlike both is kept; with niche 0 the pool is simply the best."""
+    n = 15
+    best = np.array([[[0, 4, 14, 4], [0, 10, 14, 10]], [[7, 0, 7, 14], [3, 0, 3, 14]]])
+    near = best.copy()
+    near[1, 1] = [11, 0, 11, 14]  # one fiber of four moved: three quarters of the voxels shared
+    other = np.array([[[4, 0, 4, 14], [10, 0, 10, 14]], [[0, 7, 14, 7], [0, 2, 14, 2]]])
+    genomes = np.stack([best, near, other])
+    assert distinct(genomes, n, 3, 0.5).tolist() == [0, 2]
+    assert distinct(genomes, n, 1, 0.5).tolist() == [0]
+    assert distinct(genomes, n, 3, 0.0).tolist() == [0, 1, 2]
+    assert distinct(genomes, n, 3, 0.9).tolist() == [0, 1, 2]  # 3/4 shared is below a niche of 0.9
 
 
 def test_fiber_masks_of_the_moves_use_the_disc():
