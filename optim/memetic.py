@@ -126,16 +126,15 @@ def design_key(genome: np.ndarray, n: int) -> bytes:
     return np.packbits(masks).tobytes()
 
 
-def distinct(genomes: np.ndarray, n: int, count: int, niche: float) -> np.ndarray:
-    """Indices of up to ``count`` of ``genomes`` (M, 2, k, 4), best first, taken in order, skipping any whose
-    fiber voxels overlap a taken one's by more than ``niche`` (shared over either's, the Jaccard index, on
-    both faces together); niche 0 takes the first ``count``."""
-    if niche <= 0 or len(genomes) == 0:
-        return np.arange(min(count, len(genomes)))
-    bits = np.unpackbits(np.stack([np.frombuffer(design_key(g, n), np.uint8) for g in genomes]), axis=1)
-    bits = bits.astype(bool)
+def distinct(keys: list[bytes], count: int, niche: float) -> np.ndarray:
+    """Indices of up to ``count`` of the designs whose ``design_key`` are ``keys``, best first, taken in
+    order, skipping any whose fiber voxels overlap a taken one's by more than ``niche`` (shared over either's,
+    the Jaccard index, on both faces together); niche 0 takes the first ``count``."""
+    if niche <= 0 or len(keys) == 0:
+        return np.arange(min(count, len(keys)))
+    bits = np.unpackbits(np.stack([np.frombuffer(key, np.uint8) for key in keys]), axis=1).astype(bool)
     kept = []
-    for i in range(len(genomes)):
+    for i in range(len(keys)):
         if len(kept) == count:
             break
         if kept:
@@ -823,8 +822,9 @@ class Memetic:
                 if state.data[t] is not None:
                     x, y = np.concatenate([state.data[t][0], x]), np.concatenate([state.data[t][1], y])
                 state.data[t] = (x[-MEMORY:], y[-MEMORY:])
-            for kid, err in zip(kids, errors):
-                state.memo[t][design_key(kid, n)] = float(err)
+            keys = [design_key(kid, n) for kid in kids]
+            for key, err in zip(keys, errors):
+                state.memo[t][key] = float(err)
             if c.combine > 0:
                 self._record_changes(state, t, kids, parents, errors, tops, n)
             for parent, used, err in zip(parents, moves, errors):
@@ -833,7 +833,7 @@ class Memetic:
                     for i in used:
                         state.uses[t, i] += 1.0 / len(used)
                         state.successes[t, i] += won / len(used)
-            self._select(state, t, kids, errors, tops)
+            self._select(state, t, kids, keys, errors, tops)
             if c.combine > 0 and state.changes[t] is not None:
                 # The pool is sorted, so its first design is the best, which the next generation combines on.
                 state.changes[t] = state.changes[t].rebase(state.pool[t][0]) if len(state.pool[t]) else None
@@ -864,14 +864,19 @@ class Memetic:
             changes.add([slots[i] for i in one], [kids[i][slots[i]] for i in one], heights[one] - here)
         state.changes[t] = changes
 
-    def _select(self, state, t, kids, errors, tops):
+    def _select(self, state, t, kids, keys, errors, tops):
         """(pool + children) -> the best ``elites`` (all distinct, since every child is new); restart on a stall."""
         genomes = np.concatenate([state.pool[t], kids])
         errs = np.concatenate([state.pool_errors[t], errors])
         tps = np.concatenate([state.pool_tops[t], tops])
         order = np.argsort(errs, kind="stable")
         order = order[np.isfinite(errs[order])]
-        keep = order[distinct(genomes[order], state.pool_tops[t].shape[-1], self.config.elites, self.config.niche)]
+        if self.config.niche > 0:  # the children's keys are the memo's; only the pool's are made here
+            n = state.pool_tops[t].shape[-1]
+            keys = [design_key(g, n) for g in state.pool[t]] + list(keys)
+            keep = order[distinct([keys[i] for i in order], self.config.elites, self.config.niche)]
+        else:
+            keep = order[:self.config.elites]
         best = int(np.argmin(errors))
         if errors[best] < state.best_errors[t]:
             state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[best], kids[best], tops[best]

@@ -183,11 +183,11 @@ def test_the_pool_keeps_one_design_per_niche():
     near = best.copy()
     near[1, 1] = [11, 0, 11, 14]  # one fiber of four moved: three quarters of the voxels shared
     other = np.array([[[4, 0, 4, 14], [10, 0, 10, 14]], [[0, 7, 14, 7], [0, 2, 14, 2]]])
-    genomes = np.stack([best, near, other])
-    assert distinct(genomes, n, 3, 0.5).tolist() == [0, 2]
-    assert distinct(genomes, n, 1, 0.5).tolist() == [0]
-    assert distinct(genomes, n, 3, 0.0).tolist() == [0, 1, 2]
-    assert distinct(genomes, n, 3, 0.9).tolist() == [0, 1, 2]  # 3/4 shared is below a niche of 0.9
+    keys = [design_key(g, n) for g in (best, near, other)]
+    assert distinct(keys, 3, 0.5).tolist() == [0, 2]
+    assert distinct(keys, 1, 0.5).tolist() == [0]
+    assert distinct(keys, 3, 0.0).tolist() == [0, 1, 2]
+    assert distinct(keys, 3, 0.9).tolist() == [0, 1, 2]  # 3/4 shared is below a niche of 0.9
 
 
 def test_fiber_masks_of_the_moves_use_the_disc():
