@@ -74,13 +74,14 @@ def main():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
         seeds = fields.pop("seeds", args.named_seeds)  # on fewer seeds of the named targets,
-        budget = fields.pop("budget", args.budget)  # and with a budget of its own
+        budget = fields.pop("budget", args.budget)  # and with a budget of its own;
+        offset = fields.pop("seed", 0)  # its seeds start here (the search's spread over seeds, same targets)
         for label, target, k, align, seed in targets:
             if not label.startswith(only) or seed >= seeds:
                 continue
-            config = MemeticConfig(fibers_per_face=k, trials=1, seed=seed, generations=10**6, **fields)
-            searches.append({"variant": vname, "target": label, "seed": seed, "config": config, "budget": budget,
-                             "top": target, "align": None if align else "plane"})
+            config = MemeticConfig(fibers_per_face=k, trials=1, seed=offset + seed, generations=10**6, **fields)
+            searches.append({"variant": vname, "target": label, "seed": offset + seed, "config": config,
+                             "budget": budget, "top": target, "align": None if align else "plane"})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
     workers = min(args.workers if args.workers >= 0 else max(1, (os.cpu_count() or 2) - 2), len(searches))
     groups = start_groups(searches, workers, spec.diameter_voxels)
