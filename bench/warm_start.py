@@ -69,7 +69,7 @@ def main():
     cold, cold_top, _, _, cold_s = settle(children, n, device)
     warm, warm_top, _, _, warm_s = settle(children, n, device, (disp[which], rot[which]))
     tight = dataclasses.replace(RelaxConfig(), tolerance=RelaxConfig().tolerance / 100)
-    _, tight_top, _, _, _ = settle(children, n, device, config=tight)
+    tight_out, tight_top, _, _, _ = settle(children, n, device, config=tight)
     apart = lambda a, b: np.nansum(np.abs(a - b), axis=(1, 2)) / np.nansum(np.abs(b), axis=(1, 2))  # noqa: E731
     moved, cold_miss, warm_miss = apart(warm_top, cold_top), apart(cold_top, tight_top), apart(warm_top, tight_top)
     result = {
@@ -80,7 +80,7 @@ def main():
         "warm_from_cold_median": float(np.median(moved)), "warm_from_cold_max": float(np.max(moved)),
         "cold_from_tight_median": float(np.median(cold_miss)), "cold_from_tight_max": float(np.max(cold_miss)),
         "warm_from_tight_median": float(np.median(warm_miss)), "warm_from_tight_max": float(np.max(warm_miss)),
-        "all_converged": bool(cold.converged.all() and warm.converged.all()),
+        "all_converged": bool(cold.converged.all() and warm.converged.all() and tight_out.converged.all()),
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "warm_start.json").write_text(json.dumps(result, indent=2))

@@ -871,12 +871,9 @@ class Memetic:
         tps = np.concatenate([state.pool_tops[t], tops])
         order = np.argsort(errs, kind="stable")
         order = order[np.isfinite(errs[order])]
-        if self.config.niche > 0:  # the children's keys are the memo's; only the pool's are made here
-            n = state.pool_tops[t].shape[-1]
-            keys = [design_key(g, n) for g in state.pool[t]] + list(keys)
-            keep = order[distinct([keys[i] for i in order], self.config.elites, self.config.niche)]
-        else:
-            keep = order[:self.config.elites]
+        # The children's keys are the memo's; only the pool's few are made here.
+        keys = [design_key(g, state.pool_tops[t].shape[-1]) for g in state.pool[t]] + list(keys)
+        keep = order[distinct([keys[i] for i in order], self.config.elites, self.config.niche)]
         best = int(np.argmin(errors))
         if errors[best] < state.best_errors[t]:
             state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[best], kids[best], tops[best]
