@@ -167,6 +167,7 @@ def main():
                     help="the fixed held-out set (refined with 100 sheets, population 20, as `design --refine "
                          "100`) or 6 reachable targets of seed 5 (160 and 480 sheets, population 16)")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--search-seed", type=int, default=0, help="the refinement's seed (the net's is 0)")
     ap.add_argument("--work", type=Path, help="a folder that keeps the simulated demonstrations for the next run")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -208,7 +209,7 @@ def main():
         row = {"target": name, "one_shot": float(one.errors[0])}
         for budget in budgets:
             config = MemeticConfig(fibers_per_face=k, population=population, generations=-(-budget // population),
-                                   trials=1, seed=0)
+                                   trials=1, seed=args.search_seed)
             search, evaluator = Memetic(config, initial=starts), Evaluator(target, spec, relax, args.device,
                                                                            align="plane")
             state, curve = search.start(evaluator), {}
@@ -222,7 +223,8 @@ def main():
     summary = {"one_shot": float(np.mean([r["one_shot"] for r in rows])),
                **{f"refine_{b}": float(np.mean([r[f"refine_{b}"] for r in rows])) for b in budgets}}
     (args.out / "mask_designer.json").write_text(json.dumps(
-        {"diameter": n, "demos": args.demos, "kept": len(tops), "epochs": args.epochs, "eval": args.eval,
+        {"diameter": n, "demos": args.demos, "search_seed": args.search_seed, "kept": len(tops), "epochs": args.epochs,
+         "eval": args.eval,
          "demos_s": demos_s, "train_s": train_s, "history": history, "rows": rows, "mean": summary}, indent=1))
     print("mean", {key: f"{v:.2%}" for key, v in summary.items()})
 
