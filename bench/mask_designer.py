@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -35,7 +34,7 @@ from memetic_study import reachable  # noqa: E402
 from envs.held_out import held_out_set  # noqa: E402
 from optim.evaluate import Evaluator  # noqa: E402
 from optim.imitation import canonical, demonstrations, symmetries  # noqa: E402
-from optim.memetic import Memetic, MemeticConfig, inert_fiber  # noqa: E402
+from optim.memetic import Memetic, MemeticConfig, inert_fiber, second_derivatives  # noqa: E402
 from sim import RelaxConfig, SheetSpec  # noqa: E402
 from sim.fibers import fiber_mask  # noqa: E402
 from sim.grid import disc_mask  # noqa: E402
@@ -55,12 +54,8 @@ def inputs(tops: np.ndarray, scale: tuple[float, float] | None = None):
     x[:, 0][:, disc] = h
     x[:, 1] = disc
     x[:, 2], x[:, 3] = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n), indexing="ij")
-    # The derivatives see the field continued past the rim by its nearest disc value, not a false edge.
-    idx = tuple(distance_transform_edt(~disc, return_distances=False, return_indices=True))
     for b in range(m):
-        filled = x[b, 0][idx]
-        for c, order in enumerate(((2, 0), (0, 2), (1, 1))):
-            x[b, 4 + c] = np.where(disc, gaussian_filter(filled, 0.7, order=order, mode="nearest"), 0)
+        x[b, 4:] = np.where(disc, second_derivatives(x[b, 0], disc, 0.7), 0)
     if scale is None:
         scale = (float(x[:, 0][:, disc].std()), float(x[:, 4:6][:, :, disc].std()))
     x[:, 0] /= scale[0]
@@ -93,9 +88,9 @@ def train(tops, genomes, epochs: int, seed: int):
     labels = masks.any(axis=2).astype(np.float32)  # (m, 2, n * n): the voxels under a fiber, per face
     src, _ = symmetries(n)
     flat = tops.reshape(m, -1)
-    _, scale = inputs(tops)
+    x0, scale = inputs(tops)  # symmetry 0 is the identity
     # Each symmetry's image of a shape, with its own derivatives (a turn swaps h_xx and h_yy).
-    x8 = th.tensor(np.stack([inputs(flat[:, src[s]].reshape(tops.shape), scale)[0] for s in range(8)]))
+    x8 = th.tensor(np.stack([x0] + [inputs(flat[:, src[s]].reshape(tops.shape), scale)[0] for s in range(1, 8)]))
     y8 = th.tensor(np.stack([labels[:, :, src[s]] for s in range(8)]).reshape(8, m, 2, n, n))
     disc = th.tensor(disc_mask(n), dtype=th.float32)
     rng = np.random.default_rng(seed)

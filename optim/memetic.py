@@ -218,16 +218,21 @@ class Guide:
         return e, *divmod(cell, n)
 
 
+def second_derivatives(field: np.ndarray, disc: np.ndarray, sigma: float) -> np.ndarray:
+    """(3, n, n): d2/dx2, d2/dy2 and d2/dxdy of ``field`` (n, n) per voxel squared, by derivatives of a Gaussian
+    of ``sigma`` voxels; only the field's values on ``disc`` are read."""
+    # Continue the field past the rim with its nearest disc value so the derivatives see no false edge.
+    idx = distance_transform_edt(~disc, return_distances=False, return_indices=True)
+    filled = field[tuple(idx)]
+    return np.stack([gaussian_filter(filled, sigma, order=order, mode="nearest") for order in ((2, 0), (0, 2), (1, 1))])
+
+
 def curvature_need(target: np.ndarray, top: np.ndarray | None, voxel_m: float) -> Guide:
     """The guide for a sheet whose top heights are ``top`` (n, n), or for the flat sheet when None."""
     n = target.shape[0]
     disc = disc_mask(n)
     residual = np.nan_to_num(np.where(disc, target - (0.0 if top is None else top), 0.0))
-    # Continue the field past the rim with its nearest disc value so the derivatives see no false edge.
-    idx = distance_transform_edt(~disc, return_distances=False, return_indices=True)
-    filled = residual[tuple(idx)]
-    d = lambda ox, oy: gaussian_filter(filled, 1.0, order=(ox, oy), mode="nearest") / voxel_m ** 2  # noqa: E731
-    hxx, hyy, hxy = d(2, 0), d(0, 2), d(1, 1)
+    hxx, hyy, hxy = second_derivatives(residual, disc, 1.0) / voxel_m ** 2
     mean, half = (hxx + hyy) / 2, np.sqrt(((hxx - hyy) / 2) ** 2 + hxy ** 2)
     lam = np.stack([mean + half, mean - half])
     major = 0.5 * np.arctan2(2 * hxy, hxx - hyy)
