@@ -300,6 +300,9 @@ def cmd_train(args) -> int:
         from optim.imitation import ImitationConfig
 
         imitation = ImitationConfig(sheets=args.imitation, epochs=args.imitation_epochs)
+    from optim.masks import MaskConfig
+
+    masks = MaskConfig(epochs=args.mask_epochs)
     sheets = (plan["sheets"] + evaluations * per_eval + args.imitation) * args.seeds + extra
     n = spec.diameter_voxels
     devices = resolve_devices(device)
@@ -311,7 +314,8 @@ def cmd_train(args) -> int:
           f"{n}-voxel sheets to simulate in all, typically {human_duration(seconds)} of simulation on "
           f"{'the GPU' if devices[0].startswith('cuda') else 'the CPU'}, plus the network's training")
     summary = train(args.out, args.target, budget=args.budget, seeds=args.seeds, fibers_per_face=k, config=config,
-                    spec=spec, relax=RelaxConfig(), device=device, resume=args.resume, imitation=imitation)
+                    spec=spec, relax=RelaxConfig(), device=device, resume=args.resume, imitation=imitation,
+                    masks=masks)
     print(f"best design seen in training: {summary['best_error']:.2%} after {summary['evaluations']} simulated sheets")
     import json
 
@@ -328,7 +332,15 @@ def cmd_train(args) -> int:
 def cmd_design(args) -> int:
     import json
 
-    from optim.amortized import design, held_out_report, nearest_designs, refine, refine_population
+    from optim.amortized import (
+        design,
+        held_out_report,
+        mask_designs,
+        nearest_designs,
+        refine,
+        refine_population,
+        start_shares,
+    )
     from optim.policy import load_policy
     from sim.fibers import FiberPattern
 
@@ -346,10 +358,12 @@ def cmd_design(args) -> int:
         if args.run is None:
             raise ValueError("--refine runs a search with its own run folder: give it with --run DIR")
         model, meta = load_policy(args.policy)
-        near = nearest_designs(args.policy, model, meta, [args.target], max(1, refine_population(args.refine) // 4),
-                               device=device)
+        shares = start_shares(refine_population(args.refine), True, True)
+        near = nearest_designs(args.policy, model, meta, [args.target], max(1, shares["library"]), device=device)
+        decodes = mask_designs(args.policy, meta, [args.target], shares["masks"], args.seed)
         found = refine(args.run, args.target, model, meta, budget=args.refine, seed=args.seed, device=device,
-                       resume=args.resume, policy_path=args.policy, nearest=None if near is None else near[0][0])
+                       resume=args.resume, policy_path=args.policy, nearest=None if near is None else near[0][0],
+                       masks=None if decodes is None else decodes[0])
         best = found["designs"][found["best_trial"]]
         result = {"error": found["best_error"], "design": {f: best[f] for f in ("top", "bottom")},
                   "sheet": found["sheet"], "policy_error": found["policy_error"]}
@@ -541,6 +555,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="first imitate this many simulated random designs (each one's shape is a target it meets "
                          "exactly), then reinforcement learning; their sheets come on top of --budget (default 0)")
     tr.add_argument("--imitation-epochs", type=int, default=20, help="passes over the demonstrations (default 20)")
+    tr.add_argument("--mask-epochs", type=int, default=30,
+                    help="with --imitation: passes of the mask net over the same demonstrations (default 30; 0: no "
+                         "mask net); it predicts which voxels carry fibers, and design --refine starts from its "
+                         "decodes too")
     tr.add_argument("--checkpoint-every", type=int, default=512,
                     help="sheets between checkpoints, rounded up to whole rollouts (default 512)")
     tr.add_argument("--eval-every", type=int, default=0,

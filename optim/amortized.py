@@ -2,8 +2,9 @@
 
 - ``one_shot``: the policy's deterministic design for each of many targets, the policy run on all of them as
   one batch and the designs simulated as one batch.
-- ``refine``: the policy's design (and samples of the policy around it) as the first generation of the
-  default optimizer (``optim.memetic``), run by ``optim.run.evolve`` with its run folder, checkpoints and resume.
+- ``refine``: the policy's design (and samples of the policy around it), the library's nearest designs and
+  the mask net's decodes (``optim.masks``), where the policy has them, as the first generation of the default
+  optimizer (``optim.memetic``), run by ``optim.run.evolve`` with its run folder, checkpoints and resume.
 - ``held_out_report``: both on the fixed held-out set (``envs.held_out``), written to a folder.
 - ``ModelCard``: the JSON card ``train`` writes beside each policy, and the held-out error it reports.
 """
@@ -170,15 +171,48 @@ def refine_population(budget: int) -> int:
     return min(48, max(2, budget // 5))
 
 
+def mask_designs(policy_path, meta: dict, targets, count: int, seed: int) -> list[np.ndarray] | None:
+    """For each target, the mask net's ``count`` decodes (int64 (count, 2, k, 4), ``MaskDesigner.designs``)
+    from masks_seed{s}.pt beside ``policy_path``, or None when the policy has no mask net."""
+    from .masks import load_masks, mask_path
+
+    path = mask_path(policy_path) if policy_path is not None else None
+    if path is None or not path.exists():
+        return None
+    designer = load_masks(path)
+    if designer.n != meta["diameter_voxels"] or designer.k != meta["fibers_per_face"]:
+        raise PolicyError(f"{path}: a mask net for another sheet or fiber count than the policy's")
+    return [designer.designs(_target_heights(t, meta), count, seed) for t in targets]
+
+
+def _target_heights(target, meta: dict, relax: RelaxConfig = RelaxConfig(), device: str = "cpu") -> np.ndarray:
+    from sim.targets import load_target
+
+    return load_target(target, _sheet(meta), relax, device)
+
+
+def start_shares(population: int, library: bool, masks: bool) -> dict:
+    """How many designs of a refinement's first generation each start gives: the policy (its deterministic
+    design and samples), the library's nearest designs, the mask net's decodes; the rest are the optimizer's
+    own fresh designs. Without a mask net the policy gives half and the library a quarter; with one, each of
+    the three a quarter (the mask net's decodes suit shapes like its training data, the policy and library
+    the analytic shapes: bench/NOTES.md)."""
+    quarter = population // 4 if population >= 4 else 0
+    mask = quarter if masks else 0
+    return {"policy": max(1, (quarter if masks else population // 2)), "library": quarter if library else 0,
+            "masks": mask}
+
+
 def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, device: str = "cpu",
            relax: RelaxConfig = RelaxConfig(), resume: bool = False, progress: bool = True,
-           label: str | None = None, policy_path=None, nearest: np.ndarray | None = None) -> dict:
+           label: str | None = None, policy_path=None, nearest: np.ndarray | None = None,
+           masks: np.ndarray | None = None) -> dict:
     """The policy's design as the start of the default optimizer's search of ``budget`` sheets (the policy's
-    design among them). Half of the first generation comes from the policy (its deterministic design and
-    samples around it); with ``nearest``, designs (j, 2, k, 4) best first such as the library's nearest
-    (``nearest_designs``), up to a quarter from them; the rest are the optimizer's own fresh designs.
-    Returns evolve's summary with ``policy_error`` (the policy's design as simulated in the search) and
-    ``policy_design``."""
+    design among them). The first generation holds the policy's deterministic design and samples around it;
+    with ``nearest``, designs (j, 2, k, 4) best first such as the library's nearest (``nearest_designs``);
+    with ``masks``, designs (j, 2, k, 4) such as the mask net's decodes (``mask_designs``); each in the
+    shares of ``start_shares``; the rest are the optimizer's own fresh designs. Returns evolve's summary
+    with ``policy_error`` (the policy's design as simulated in the search) and ``policy_design``."""
     from .evaluate import genome_to_pattern
     from .memetic import Memetic, MemeticConfig, design_key
     from .run import evolve, load_checkpoint
@@ -186,9 +220,12 @@ def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, de
     if not isinstance(budget, int) or budget < 2:
         raise ValueError(f"--refine takes a number of sheets (at least 2: a generation of the search), got {budget!r}")
     population = refine_population(budget)
-    genomes = policy_designs(model, meta, target, max(0, population // 2 - 1), seed, device=device, relax=relax)
-    if nearest is not None and population >= 4:
-        genomes = np.concatenate([genomes, nearest[:population // 4]])
+    shares = start_shares(population, nearest is not None, masks is not None)
+    genomes = policy_designs(model, meta, target, shares["policy"] - 1, seed, device=device, relax=relax)
+    if nearest is not None:
+        genomes = np.concatenate([genomes, nearest[:shares["library"]]])
+    if masks is not None:
+        genomes = np.concatenate([genomes, masks[:shares["masks"]]])
     config = MemeticConfig(fibers_per_face=meta["fibers_per_face"], population=population,
                            generations=-(-budget // population), trials=1, seed=seed)
     run_dir = Path(run_dir)
@@ -199,7 +236,8 @@ def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, de
     first = genome_to_pattern(genomes[0]).to_dict()
     (run_dir / "policy.json").write_text(json.dumps({"policy": None if policy_path is None else str(policy_path),
                                                      "policy_design": first, "policy_error": policy_error,
-                                                     "initial_designs": genomes.tolist()}, indent=1))
+                                                     "starts": shares, "initial_designs": genomes.tolist()},
+                                                    indent=1))
     return {**summary, "policy_error": policy_error, "policy_design": first}
 
 
@@ -222,6 +260,10 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
         paths.append(out / "targets" / f"{t.name}.npy")
         np.save(paths[-1], t.heights)
     shot = one_shot(model, meta, [t.heights for t in targets], device=device, relax=relax)
+    decodes = None
+    if refine_sheets:
+        decodes = mask_designs(policy_path, meta, [t.heights for t in targets],
+                               start_shares(refine_population(refine_sheets), False, True)["masks"], seed)
     library = library_path(policy_path)
     if library is not None:
         from .evaluate import genome_to_pattern
@@ -246,12 +288,15 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
             found = refine(out / "refine" / t.name, str(path), model, meta, budget=refine_sheets, seed=seed,
                            device=device, relax=relax, resume=resume and (out / "refine" / t.name).exists(),
                            progress=progress, label=f"refine {t.name}", policy_path=policy_path,
-                           nearest=None if library is None else near[i][0])
+                           nearest=None if library is None else near[i][0],
+                           masks=None if decodes is None else decodes[i])
             best = found["designs"][found["best_trial"]]
             entry.update(refined_error=found["best_error"], refined_design={f: best[f] for f in ("top", "bottom")},
                          refine_sheets=found["evaluations"], policy_error_in_search=found["policy_error"])
         rows.append(entry)
     summary = {"policy": str(policy_path), "held_out": held, "scoring": ALIGN, "refine_sheets": refine_sheets,
+               "refine_starts": ["policy"] + (["library"] if library is not None else [])
+               + (["masks"] if decodes is not None else []),
                "seed": seed, "sheet": shot["sheet"], "device": device, "rows": rows,
                "one_shot": _stats([r["one_shot_error"] for r in rows], rows),
                "one_shot_batch_s": shot["policy_s"] + shot["simulate_s"], "one_shot_policy_s": shot["policy_s"],
@@ -368,7 +413,7 @@ class ModelCard:
                              **{k: self.plan[k] for k in ("num_envs", "episodes_per_rollout", "sheets_per_rollout")},
                              "settings": c.to_dict(), "wall_s": state["train_s"], "device": self.device},
                 "held_out": describe(c.held_out_per_family, c.held_out_seed) if self.drawn else None,
-                "imitation": state.get("imitation"),
+                "imitation": state.get("imitation"), "masks": state.get("masks"),
                 "evaluation": last, "evaluations": state["evals"], "version": package_version(),
                 "written": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         path = card_path(self.out / f"model_seed{self.seed}.zip")

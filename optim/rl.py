@@ -16,6 +16,9 @@ Run folder:
     config.json               the settings: RLConfig, sheet, target, budget, seeds, scoring
     model_seed{s}.zip         the policy (stable-baselines3), rewritten at every checkpoint
     model_seed{s}.card.json   its model card: what it was trained on and for how long, its held-out error
+    demos_seed{s}.npz         with imitation: the simulated demonstrations, also the library ``design`` looks in
+    imitation_seed{s}.pt      with imitation: the imitation's checkpoint
+    masks_seed{s}.pt          with imitation and a mask net (``optim.masks``): the net and its checkpoint
     checkpoint_seed{s}.pkl    the exact training state
     history.json              per rollout: sheets so far, the rollout's mean and median episode error, the best
     best.json                 the best design each seed met in training
@@ -232,13 +235,15 @@ def _tracker(progress: dict, spe: int, bar):
 def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face: int = 5,
           config: RLConfig = RLConfig(), spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
           device: str = "cpu", resume: bool = False, progress: bool = True, label: str | None = None,
-          first_seed: int = 0, imitation=None) -> dict:
+          first_seed: int = 0, imitation=None, masks=None) -> dict:
     """Train ``seeds`` policies (seeds first_seed .. first_seed + seeds - 1), each on up to ``budget`` simulated
     sheets; a policy depends on its seed alone, not on the seeds trained before it. Returns best.json's
     summary. target: a named target, a .npy path, or "distribution" (``envs.TargetDistribution``, the setting
     for a designer of unseen targets). label: what the progress bars say is running (default: the algorithm).
     imitation: an ``optim.imitation.ImitationConfig`` to start each policy by imitating that many simulated random
-    designs (hindsight demonstrations) before reinforcement learning; their sheets come on top of ``budget``."""
+    designs (hindsight demonstrations) before reinforcement learning; their sheets come on top of ``budget``.
+    masks: with imitation, an ``optim.masks.MaskConfig`` to train a mask net on the same demonstrations
+    (masks_seed{s}.pt), whose decodes ``design --refine`` adds to the policy's start."""
     from envs.targets import TargetDistribution
 
     out = Path(out)
@@ -250,10 +255,12 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
     meta = {"algo": config.algo, "target": str(target), "fibers_per_face": fibers_per_face,
             "diameter_voxels": spec.diameter_voxels, "sheet": spec.to_dict(), "budget": budget, "seeds": seeds,
             "first_seed": first_seed, "scoring": scoring(align), "rl": config.to_dict(), "relax": relax.to_dict(),
-            "imitation": None if imitation is None else imitation.to_dict(), "device": device}
+            "imitation": None if imitation is None else imitation.to_dict(),
+            "masks": None if imitation is None or masks is None or not masks.epochs else masks.to_dict(),
+            "device": device}
     if resume and (out / "config.json").exists():
         saved = json.loads((out / "config.json").read_text())
-        diff = [k for k in ("algo", "target", "fibers_per_face", "sheet", "scoring", "relax", "imitation")
+        diff = [k for k in ("algo", "target", "fibers_per_face", "sheet", "scoring", "relax", "imitation", "masks")
                 if saved.get(k) != meta[k]]
         diff += [f"rl.{k}" for k, v in saved.get("rl", {}).items() if k not in RESUMABLE and meta["rl"].get(k) != v]
         if diff:
@@ -275,7 +282,7 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
     with one_torch_thread():
         for seed in range(first_seed, first_seed + seeds):
             design, rows, done = _train_seed(out, seed, env_target, budget, fibers_per_face, config, spec, relax,
-                                             device, meta, progress, label or config.algo, imitation)
+                                             device, meta, progress, label or config.algo, imitation, masks)
             designs.append(design)
             history += rows
             sheets += done
@@ -289,7 +296,8 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
 
 
 def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLConfig, spec: SheetSpec,
-                relax: RelaxConfig, device: str, meta: dict, progress: bool, label: str, imitation=None):
+                relax: RelaxConfig, device: str, meta: dict, progress: bool, label: str, imitation=None,
+                masks=None):
     from stable_baselines3.common.logger import configure
     from tqdm import tqdm
 
@@ -320,6 +328,9 @@ def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLCon
         result = card.evaluate(model)
         state["evals"].append({**result["summary"], "sheets": 0, "after": "imitation"})
         writer.add_scalar(f"rl/{result['summary']['what']}_error", result["summary"]["mean_error"], 0)
+        _save_all(ckpt, model_path, model, venv, state, card)
+    if meta.get("masks") and "masks" not in state:
+        state["masks"] = _train_masks(out, seed, k, spec, relax, device, imitation, masks, writer, progress)
         _save_all(ckpt, model_path, model, venv, state, card)
     state["rollout_errors"] = []
     with tqdm(total=plan["sheets"], initial=state["sheets"], desc=f"{label} seed {seed} sheets",
@@ -358,10 +369,11 @@ def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLCon
     return design, state["history"], state["sheets"]
 
 
-def _imitate(out: Path, seed: int, model, venv, k: int, config: RLConfig, spec: SheetSpec, relax: RelaxConfig,
-             device: str, imitation, writer, progress: bool) -> dict:
-    """The policy's start by imitation (``optim.imitation``); its demonstrations are simulated once and kept."""
-    from .imitation import demonstrations, imitate
+def _demonstrations(out: Path, seed: int, k: int, spec: SheetSpec, relax: RelaxConfig, device: str, imitation,
+                    progress: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The seed's demonstrations (``optim.imitation.demonstrations``), simulated once and kept in
+    demos_seed{s}.npz."""
+    from .imitation import demonstrations
 
     demos = out / f"demos_seed{seed}.npz"
     if demos.exists():
@@ -376,10 +388,30 @@ def _imitate(out: Path, seed: int, model, venv, k: int, config: RLConfig, spec: 
     if not len(targets):
         raise ValueError(f"none of the {imitation.sheets} demonstration designs settled with enough relief; "
                          "simulate more of them or lower min_relief")
+    return targets, genomes
+
+
+def _imitate(out: Path, seed: int, model, venv, k: int, config: RLConfig, spec: SheetSpec, relax: RelaxConfig,
+             device: str, imitation, writer, progress: bool) -> dict:
+    """The policy's start by imitation (``optim.imitation``)."""
+    from .imitation import imitate
+
+    targets, genomes = _demonstrations(out, seed, k, spec, relax, device, imitation, progress)
     info = imitate(model, targets, genomes, imitation, action=config.action,
                    height_scale_m=venv.venv.envs[0].height_scale_m, seed=seed,
                    checkpoint=out / f"imitation_seed{seed}.pt", writer=writer, progress=progress)
     return {**info, "sheets": imitation.sheets}
+
+
+def _train_masks(out: Path, seed: int, k: int, spec: SheetSpec, relax: RelaxConfig, device: str, imitation,
+                 masks, writer, progress: bool) -> dict:
+    """The mask net (``optim.masks``) on the imitation's demonstrations, kept in masks_seed{s}.pt."""
+    from .masks import train_masks
+
+    targets, genomes = _demonstrations(out, seed, k, spec, relax, device, imitation, progress)
+    designer = train_masks(targets, genomes, masks, seed=seed, device=device,
+                           checkpoint=out / f"masks_seed{seed}.pt", writer=writer, progress=progress)
+    return {"file": f"masks_seed{seed}.pt", **designer.info}
 
 
 def _crossed(sheets: int, step: int, every: int) -> bool:

@@ -10,9 +10,10 @@ import torch
 
 import optim.rl as rl
 from envs.sb3 import SB3VecEnv
-from optim.amortized import design, held_out_report, library_path, nearest_designs, one_shot, refine
+from optim.amortized import design, held_out_report, library_path, mask_designs, nearest_designs, one_shot, refine
 from optim.evaluate import genome_to_pattern
 from optim.imitation import ImitationConfig, canonical, imitate, map_genomes, symmetries
+from optim.masks import MaskConfig
 from optim.policy import load_policy, one_torch_thread
 from optim.rl import RLConfig, train
 from sim import SheetSpec, simulate
@@ -114,8 +115,14 @@ def test_bad_imitation_settings_are_a_clear_error():
 def test_train_imitates_before_reinforcement_learning(tmp_path):
     config = RLConfig(num_envs=4, checkpoint_every=8, pool_size=4, held_out_per_family=1)
     imitation = ImitationConfig(sheets=8, epochs=2, min_relief=0.0)
-    train(tmp_path / "run", "distribution", budget=8, spec=TINY, config=config, progress=False, imitation=imitation)
+    masks = MaskConfig(epochs=2, width=8)
+    train(tmp_path / "run", "distribution", budget=8, spec=TINY, config=config, progress=False, imitation=imitation,
+          masks=masks)
     card = json.loads((tmp_path / "run" / "model_seed0.card.json").read_text())
+    # The mask net trained on the same demonstrations, kept beside the policy.
+    assert card["masks"]["file"] == "masks_seed0.pt" and len(card["masks"]["epochs"]) == 2
+    assert card["masks"]["demonstrations"] == card["imitation"]["demonstrations"]
+    assert (tmp_path / "run" / "masks_seed0.pt").exists()
     assert card["sheets_seen"]["imitation"] == 8 and card["sheets_seen"]["training"] == 8
     assert card["imitation"]["demonstrations"] >= 1 and len(card["imitation"]["epochs"]) == 2
     # The held-out error is measured once after imitation and once at the end.
@@ -126,7 +133,10 @@ def test_train_imitates_before_reinforcement_learning(tmp_path):
     assert np.isfinite(card["evaluation"]["summary"]["mean_error"]) and model is not None
     with pytest.raises(ValueError, match="imitation"):
         train(tmp_path / "run", "distribution", budget=16, spec=TINY, config=config, progress=False, resume=True,
-              imitation=ImitationConfig(sheets=16, epochs=2))
+              imitation=ImitationConfig(sheets=16, epochs=2), masks=masks)
+    with pytest.raises(ValueError, match="masks"):
+        train(tmp_path / "run", "distribution", budget=16, spec=TINY, config=config, progress=False, resume=True,
+              imitation=imitation, masks=MaskConfig(epochs=3, width=8))
     # The demonstrations are a library: a target that is one of their shapes gets that design, nothing simulated
     # for it but the policy's own design.
     policy = tmp_path / "run" / "model_seed0.zip"
@@ -152,6 +162,14 @@ def test_train_imitates_before_reinforcement_learning(tmp_path):
     with pytest.raises(ValueError, match="at least 2"):
         refine(tmp_path / "one", str(tmp_path / "t.npy"), model, meta, budget=1, progress=False)
     near = nearest_designs(policy, model, meta, [str(tmp_path / "t.npy")], 1)
-    refine(tmp_path / "refine", str(tmp_path / "t.npy"), model, meta, budget=20, nearest=near[0][0], progress=False)
-    start = json.loads((tmp_path / "refine" / "policy.json").read_text())["initial_designs"]
-    assert genome.tolist() in start
+    decodes = mask_designs(policy, meta, [str(tmp_path / "t.npy")], 1, seed=0)
+    assert decodes[0].shape == (1, 2, 5, 4)
+    refine(tmp_path / "refine", str(tmp_path / "t.npy"), model, meta, budget=20, nearest=near[0][0],
+           masks=decodes[0], progress=False)
+    start = json.loads((tmp_path / "refine" / "policy.json").read_text())
+    assert genome.tolist() in start["initial_designs"] and decodes[0][0].tolist() in start["initial_designs"]
+    assert start["starts"] == {"policy": 1, "library": 1, "masks": 1}
+    # The held-out report's refinements start from all three.
+    report = held_out_report(policy, tmp_path / "held2", refine_sheets=8, progress=False)
+    assert report["refine_starts"] == ["policy", "library", "masks"]
+    assert all(np.isfinite(r["refined_error"]) for r in report["rows"])

@@ -1,0 +1,375 @@
+"""A learned designer that predicts where the fibers lie: per-voxel fiber maps of both faces from a target.
+
+A policy must name every endpoint exactly, and many designs make nearly the same shape, so it learns an
+average of them. This net answers an easier question: which voxels of each face carry a fiber. It is fully
+convolutional (dilated 3x3 convolutions, so every output sees the whole sheet, and a global-mean branch),
+reads the target's heights (offset and tilt removed), their three second derivatives (a top fiber curls the
+sheet up along itself, a bottom one down), the disc and x, y, and gives two probability maps (top, bottom).
+It is trained by per-voxel cross-entropy on the same simulated random designs as ``optim.imitation``, each
+seen in a random one of the grid's 8 symmetries. Fibers are decoded from the maps greedily: per face, the
+line of a catalog whose still uncovered voxels hold the most probability above a threshold, up to k; a few
+thresholds and noisy decodes give the varied designs that start a refinement (``optim.amortized.refine``).
+
+The net is kept, with its optimizer and random stream after every epoch, in ``masks_seed{s}.pt`` beside the
+policy: the file is both the checkpoint a killed training resumes from and the designer ``design`` loads.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from sim.fibers import bresenham
+from sim.grid import disc_mask
+from sim.metrics import plane_basis, remove_plane
+
+from .imitation import canonical, symmetries
+
+# Input channels: heights, their second derivatives (h_xx, h_yy, h_xy), then the disc and x, y.
+FIELDS = 4
+CHANNELS = 7
+SIGMA = 0.7  # voxels: the Gaussian the second derivatives are taken through
+THRESHOLDS = (0.5, 0.4, 0.6, 0.3, 0.7)  # the decodes tried first, in this order
+NOISE = 0.1  # the spread added to the maps for the further, varied decodes
+CATALOG_SIDE = 21  # grids up to this side get every fiber in the decode's catalog
+
+
+@dataclass(frozen=True, kw_only=True)
+class MaskConfig:
+    """epochs: passes over the demonstrations (0: no mask net); batch: demonstrations per gradient step;
+    width: channels of every convolution; validation: the share held back to measure the loss on."""
+
+    epochs: int = 30
+    batch: int = 128
+    learning_rate: float = 1e-3
+    width: int = 64
+    validation: float = 0.05
+
+    def __post_init__(self):
+        if not isinstance(self.epochs, int) or self.epochs < 0:
+            raise ValueError(f"mask epochs must be a non-negative integer (0: no mask net), got {self.epochs!r}")
+        for name in ("batch", "width"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"mask {name} must be a positive integer, got {getattr(self, name)!r}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"mask learning_rate must be positive, got {self.learning_rate!r}")
+        if not 0 <= self.validation < 1:
+            raise ValueError(f"mask validation must be a fraction in [0, 1), got {self.validation!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def mask_path(policy_path) -> Path:
+    """masks_seed{s}.pt beside model_seed{s}.zip."""
+    path = Path(policy_path)
+    return path.with_name(path.stem.replace("model_seed", "masks_seed", 1) + ".pt")
+
+
+def fields(tops: np.ndarray) -> np.ndarray:
+    """float32 (m, 4, n, n): heights (metres, offset and tilt removed over the disc) and their second
+    derivatives (per voxel squared, through a Gaussian of SIGMA voxels), zero off the disc. tops (m, n, n)
+    metres, NaN off the disc. Each is equivariant: the fields of a shape's image under a grid symmetry are
+    the image of its fields (``Features`` relies on it)."""
+    from scipy.ndimage import gaussian_filter
+
+    m, n = len(tops), tops.shape[-1]
+    disc = disc_mask(n)
+    h = remove_plane(np.stack([t[disc] for t in tops]).astype(np.float64), plane_basis(n, disc))
+    out = np.zeros((m, FIELDS, n, n), np.float32)
+    out[:, 0][:, disc] = h
+    for b in range(m):
+        filled = fill_out(out[b, 0].astype(np.float64), disc)
+        for c, order in enumerate(((2, 0), (0, 2), (1, 1))):
+            out[b, 1 + c] = np.where(disc, gaussian_filter(filled, SIGMA, order=order, mode="nearest"), 0)
+    return out
+
+
+def fill_out(field: np.ndarray, disc: np.ndarray) -> np.ndarray:
+    """``field`` continued past the rim, ring by ring, each new voxel the mean of its known edge neighbours,
+    so the derivatives see no false edge; unlike a nearest-voxel fill it breaks no ties, so it commutes
+    with the grid's symmetries."""
+    out, known = np.where(disc, field, 0.0), disc.copy()
+    while not known.all():
+        total, count = np.zeros_like(out), np.zeros_like(out)
+        for axis in (0, 1):
+            for step in (1, -1):
+                v, k = np.roll(out, step, axis), np.roll(known, step, axis)
+                edge = np.ones_like(known)  # np.roll wraps: drop what came round from the far side
+                if step == 1:
+                    edge[(slice(None),) * axis + (0,)] = False
+                else:
+                    edge[(slice(None),) * axis + (-1,)] = False
+                total += np.where(k & edge, v, 0.0)
+                count += k & edge
+        new = ~known & (count > 0)
+        out[new] = total[new] / count[new]
+        known |= new
+    return out
+
+
+def hessian_maps(n: int) -> np.ndarray:
+    """float32 (8, 3, 3): for each of ``optim.imitation.symmetries``, how (h_xx, h_yy, h_xy) of a field's
+    image follow from the field's own at the same (moved) voxel: a turn swaps h_xx and h_yy, a mirror flips
+    h_xy's sign (the Hessian of f(A^T p) is A H A^T for the map's linear part A)."""
+    _, maps = symmetries(n)
+    out = np.zeros((8, 3, 3), np.float32)
+    for s, f in enumerate(maps):
+        o = np.array(f(0, 0))
+        a = np.stack([np.array(f(1, 0)) - o, np.array(f(0, 1)) - o], axis=1)  # columns: images of the axes
+        for row, (p, q) in enumerate(((0, 0), (1, 1), (0, 1))):
+            # (A H A^T)[p, q] = sum_cd A[p, c] A[q, d] H[c, d], with H[0,1] = H[1,0] = h_xy
+            for col, (c, d) in enumerate(((0, 0), (1, 1), (0, 1))):
+                w = a[p, c] * a[q, d] + (a[p, d] * a[q, c] if c != d else 0)
+                out[s, row, col] = w
+    return out
+
+
+class Features:
+    """The net's inputs for demonstrations in any of the 8 symmetries, built per batch from one copy of the
+    fields (so memory holds m x 4 maps, not 8 x m x 7)."""
+
+    def __init__(self, base, scale: tuple[float, float], n: int, device):
+        import torch as th
+
+        self.th, self.n, self.device = th, n, device
+        self.base = th.as_tensor(base, device=device)
+        self.scale = th.tensor([scale[0]] + [scale[1]] * 3, device=device).view(1, FIELDS, 1)
+        src, _ = symmetries(n)
+        self.src = th.as_tensor(src, device=device)
+        self.hess = th.as_tensor(hessian_maps(n), device=device)
+        disc = disc_mask(n).astype(np.float32)
+        x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n), indexing="ij")
+        self.fixed = th.as_tensor(np.stack([disc, x, y]).astype(np.float32), device=device)
+
+    def __call__(self, idx, sym):
+        th, n = self.th, self.n
+        cells = self.src[sym]  # (B, n * n)
+        f = th.gather(self.base[idx].flatten(2), 2, cells[:, None, :].expand(-1, FIELDS, -1))
+        f = th.cat([f[:, :1], th.einsum("brc,bcv->brv", self.hess[sym], f[:, 1:])], 1) / self.scale
+        return th.cat([f.view(-1, FIELDS, n, n), self.fixed.expand(len(idx), -1, -1, -1)], 1)
+
+
+def scales(base: np.ndarray, n: int) -> tuple[float, float]:
+    """(heights, second derivatives): their spreads over the disc, the net's input units."""
+    disc = disc_mask(n)
+    return float(base[:, 0][:, disc].std()) or 1.0, float(base[:, 1:3][:, :, disc].std()) or 1.0
+
+
+def make_net(width: int):
+    import torch as th
+
+    class MaskNet(th.nn.Module):
+        def __init__(self):
+            super().__init__()
+            layers, c = [], CHANNELS
+            for dilation in (1, 2, 4, 8, 1, 2, 4, 1):
+                layers += [th.nn.Conv2d(c, width, 3, padding=dilation, dilation=dilation), th.nn.GELU()]
+                c = width
+            self.body = th.nn.Sequential(*layers)
+            self.glob = th.nn.Linear(width, width)
+            self.head = th.nn.Conv2d(2 * width, 2, 1)
+
+        def forward(self, x):
+            f = self.body(x)
+            g = self.glob(f.mean((2, 3)))[:, :, None, None].expand_as(f)
+            return self.head(th.cat([f, g], 1))
+
+    return MaskNet()
+
+
+def torch_device(device: str) -> str:
+    import torch as th
+
+    return "cuda" if device.startswith("cuda") and th.cuda.is_available() else "cpu"
+
+
+def train_masks(tops: np.ndarray, genomes: np.ndarray, config: MaskConfig, *, seed: int, device: str = "cpu",
+                checkpoint: Path | None = None, writer=None, progress: bool = True) -> MaskDesigner:
+    """Train the mask net on demonstrations: tops (m, n, n) metres, NaN off the disc, and the designs that
+    settled into them, genomes (m, 2, k, 4). With ``checkpoint``, the state after every epoch is written
+    there and a run that finds one resumes from it exactly."""
+    import torch as th
+    from tqdm import tqdm
+
+    m, n, k = len(tops), tops.shape[-1], genomes.shape[2]
+    if m < 2:
+        raise ValueError(f"the mask net needs at least 2 demonstrations, got {m}")
+    dev = torch_device(device)
+    base = fields(tops)
+    scale = scales(base, n)
+    feats = Features(base, scale, n, dev)
+    _, masks = canonical(genomes, n)
+    labels = th.as_tensor(masks.any(axis=2).astype(np.float32), device=dev)  # (m, 2, n * n)
+    disc = th.as_tensor(disc_mask(n).ravel().astype(np.float32), device=dev)
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(17,)))
+    order = rng.permutation(m)
+    held = max(1, int(round(config.validation * m))) if config.validation else 0
+    val, fit = order[:held], order[held:]
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(seed)
+        net = make_net(config.width).to(dev)
+    opt = th.optim.Adam(net.parameters(), config.learning_rate)
+    history, start = [], 0
+    if checkpoint is not None and Path(checkpoint).exists():
+        saved = th.load(checkpoint, map_location=dev, weights_only=False)
+        # More epochs train on from the checkpoint; anything else must be as it was.
+        same = {key: v for key, v in saved["config"].items() if key != "epochs"} == \
+            {key: v for key, v in config.to_dict().items() if key != "epochs"}
+        if saved["n"] != n or saved["k"] != k or saved["demonstrations"] != m or not same:
+            raise ValueError(f"{checkpoint}: a mask net for another sheet, fiber count, demonstrations or settings "
+                             f"(it has {saved['n']} voxels, {saved['k']} fibers a face, {saved['demonstrations']} "
+                             f"demonstrations, {saved['config']})")
+        net.load_state_dict(saved["net"])
+        opt.load_state_dict(saved["optimizer"])
+        rng.bit_generator.state = saved["rng"]
+        history, start = saved["history"], saved["epoch"]
+
+    def loss_of(idx, sym):
+        i, s = th.as_tensor(idx, device=dev), th.as_tensor(sym, device=dev)
+        y = th.gather(labels[i], 2, feats.src[s][:, None, :].expand(-1, 2, -1))
+        logits = net(feats(i, s)).flatten(2)
+        bce = th.nn.functional.binary_cross_entropy_with_logits(logits, y, reduction="none")
+        return (bce * disc).sum() / (disc.sum() * 2 * len(idx))
+
+    with tqdm(total=config.epochs, initial=start, desc="mask net (epochs)", disable=not progress) as bar:
+        for epoch in range(start, config.epochs):
+            net.train()
+            perm, total = rng.permutation(fit), 0.0
+            sym = rng.integers(0, 8, size=len(perm))
+            for lo in range(0, len(perm), config.batch):
+                loss = loss_of(perm[lo:lo + config.batch], sym[lo:lo + config.batch])
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * len(perm[lo:lo + config.batch])
+            net.eval()
+            with th.no_grad():
+                v = float(loss_of(val, np.zeros(len(val), np.int64))) if len(val) else float("nan")
+            row = {"epoch": epoch + 1, "train_loss": total / max(len(fit), 1), "validation_loss": v}
+            history.append(row)
+            if writer is not None:
+                writer.add_scalar("masks/train_loss", row["train_loss"], epoch + 1)
+                writer.add_scalar("masks/validation_loss", v, epoch + 1)
+            if checkpoint is not None:
+                _save(checkpoint, net, opt, rng, history, epoch + 1, scale, n, k, config, m)
+            bar.update(1)
+            bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{v:.3f}", refresh=False)
+    if checkpoint is not None and not Path(checkpoint).exists():  # 0 epochs: keep the untrained net all the same
+        _save(checkpoint, net, opt, rng, history, 0, scale, n, k, config, m)
+    return MaskDesigner(net.cpu().eval(), scale, n, k, {"epochs": history, "demonstrations": m,
+                                                         "train": len(fit), "validation": len(val),
+                                                         "config": config.to_dict()})
+
+
+def _save(path, net, opt, rng, history, epoch, scale, n, k, config, m):
+    import torch as th
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    th.save({"net": net.state_dict(), "optimizer": opt.state_dict(), "rng": rng.bit_generator.state,
+             "history": history, "epoch": epoch, "scale": scale, "n": n, "k": k, "config": config.to_dict(),
+             "demonstrations": m}, tmp)
+    os.replace(tmp, path)
+
+
+def load_masks(path) -> MaskDesigner:
+    """The designer kept at ``path`` (a masks_seed{s}.pt), as trained so far."""
+    import torch as th
+
+    saved = th.load(path, map_location="cpu", weights_only=False)
+    config = MaskConfig(**saved["config"])
+    net = make_net(config.width)
+    net.load_state_dict(saved["net"])
+    return MaskDesigner(net.eval(), tuple(saved["scale"]), saved["n"], saved["k"],
+                        {"epochs": saved["history"], "demonstrations": saved["demonstrations"],
+                         "config": saved["config"]})
+
+
+@lru_cache(maxsize=4)
+def line_catalog(n: int):
+    """(fibers int64 (F, 4), masks float32 scipy CSR (F, n * n)): one fiber for each distinct set of disc
+    voxels among the decode's candidates. Grids up to CATALOG_SIDE get every fiber; larger ones every row
+    and column segment and every fiber between the points of a lattice of about CATALOG_SIDE a side."""
+    from scipy.sparse import csr_matrix
+
+    disc = disc_mask(n)
+    if n <= CATALOG_SIDE:
+        points = [(a, b) for a in range(n) for b in range(n)]
+    else:
+        lattice = np.unique(np.round(np.linspace(0, n - 1, CATALOG_SIDE)).astype(int))
+        points = [(int(a), int(b)) for a in lattice for b in lattice]
+    ends = {(*p, *q) for p in points for q in points}  # both ways: a stepped line depends on where it starts
+    if n > CATALOG_SIDE:
+        ends |= {(a, line, b, line) for line in range(n) for a in range(n) for b in range(a, n)}
+        ends |= {(line, a, line, b) for line in range(n) for a in range(n) for b in range(a, n)}
+    seen, fibers, rows = set(), [], []
+    for end in sorted(ends):
+        cells = tuple(sorted({x * n + y for x, y in bresenham(*end) if disc[x, y]}))
+        if cells and cells not in seen:
+            seen.add(cells)
+            fibers.append(end)
+            rows.append(cells)
+    indptr = np.cumsum([0] + [len(r) for r in rows])
+    indices = np.fromiter((c for r in rows for c in r), np.int64, count=int(indptr[-1]))
+    masks = csr_matrix((np.ones(len(indices), np.float32), indices, indptr), shape=(len(rows), n * n))
+    return np.array(fibers, np.int64), masks
+
+
+def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise: float = 0.0) -> np.ndarray:
+    """A genome (2, k, 4) from per-face probabilities (2, n * n): greedily, the catalog's line whose uncovered
+    voxels hold the most probability above ``tau`` (with Gaussian ``noise`` on the map, for a varied decode).
+    A face that gains from fewer than k lines gets inert fibers for the rest (or repeats its last line on
+    grids without an inert fiber, which adds no voxel)."""
+    fibers, masks = catalog
+    genome = np.zeros((2, k, 4), np.int64)
+    for face in range(2):
+        q = prob[face] + (noise * rng.standard_normal(prob[face].shape) if noise else 0.0)
+        covered = np.zeros(len(q), bool)
+        for f in range(k):
+            gain = masks @ np.where(covered, 0.0, q - tau)
+            best = int(np.argmax(gain))
+            if gain[best] <= 0 and (f > 0 or inert is not None):
+                genome[face, f:] = inert if inert is not None else genome[face, f - 1]
+                break
+            genome[face, f] = fibers[best]
+            covered[masks.indices[masks.indptr[best]:masks.indptr[best + 1]]] = True
+    return genome
+
+
+class MaskDesigner:
+    """A trained mask net with the input scale it was trained with, for an n-voxel sheet and k fibers a face."""
+
+    def __init__(self, net, scale: tuple[float, float], n: int, k: int, info: dict):
+        self.net, self.scale, self.n, self.k, self.info = net, scale, n, k, info
+
+    def probabilities(self, targets) -> np.ndarray:
+        """float (m, 2, n * n): each voxel's chance of a fiber, per face, for targets (m, n, n) metres."""
+        import torch as th
+
+        targets = np.asarray(targets, np.float64)
+        if targets.ndim != 3 or targets.shape[1:] != (self.n, self.n):
+            raise ValueError(f"the mask net is for {self.n}x{self.n} targets, got shape {targets.shape[1:]}")
+        feats = Features(fields(targets), self.scale, self.n, "cpu")
+        idx = th.arange(len(targets))
+        with th.no_grad():
+            out = th.sigmoid(self.net(feats(idx, th.zeros(len(targets), dtype=th.long))))
+        return out.flatten(2).numpy().astype(np.float64)
+
+    def designs(self, target, count: int, seed: int) -> np.ndarray:
+        """int64 (count, 2, k, 4): the decodes at THRESHOLDS first (the first is the designer's one-shot
+        design), then noisy decodes (seeded) of the maps for the rest."""
+        from .memetic import inert_fiber
+
+        if count < 1:
+            return np.zeros((0, 2, self.k, 4), np.int64)
+        prob = self.probabilities(np.asarray(target)[None])[0]
+        catalog, inert = line_catalog(self.n), inert_fiber(self.n)
+        out = [decode(prob, self.k, catalog, tau, inert) for tau in THRESHOLDS[:count]]
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(19,)))
+        out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE) for _ in range(count - len(out))]
+        return np.stack(out)
