@@ -47,8 +47,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from envs.held_out import held_out_set  # noqa: E402
 from envs.targets import TargetDistribution, random_designs  # noqa: E402
-from optim.amortized import nearest_designs, one_shot, refine, refine_population  # noqa: E402
+from optim.amortized import (  # noqa: E402
+    mask_designs,
+    nearest_designs,
+    one_shot,
+    refine,
+    refine_population,
+    start_shares,
+)
 from optim.imitation import ImitationConfig  # noqa: E402
+from optim.masks import MaskConfig  # noqa: E402
 from optim.memetic import Memetic, MemeticConfig  # noqa: E402
 from optim.policy import load_policy  # noqa: E402
 from optim.rl import RLConfig, train  # noqa: E402
@@ -201,22 +209,27 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
     population = refine_population(args.refine)
     # The imitation's demonstrations, if any: each target's nearest shapes, nothing simulated.
     t0 = time.perf_counter()
-    near = nearest_designs(policy, model, meta, [t.heights for t in targets], max(1, population // 4),
+    shares = start_shares(population, True, True)
+    near = nearest_designs(policy, model, meta, [t.heights for t in targets], max(1, shares["library"]),
                            device=args.device)
     if near is not None:
         study["library_s"] = (time.perf_counter() - t0) / len(targets)
+    # The mask net's decodes, if it has one (train --imitation trains it on the same demonstrations).
+    decodes = mask_designs(policy, meta, [t.heights for t in targets], shares["masks"], 0)
+    study["starts"] = ["policy"] + (["library"] if near is not None else []) + (["masks"] if decodes else [])
     for t, path, row in zip(targets, paths, shot["rows"]):
         if args.deadline_s and time.perf_counter() - started > args.deadline_s:
             study["cut"] = f"stopped at the deadline ({args.deadline_s} s) after {len(study['rows'])} targets"
             break
+        i = len(study["rows"])
         entry = {"name": t.name, "family": t.family, "one_shot": row["error"]}
         if near is not None:
-            entry["library"] = float(near[len(study["rows"])][1][0])
+            entry["library"] = float(near[i][1][0])
             entry["either"] = min(entry["library"], entry["one_shot"])
         t1 = time.perf_counter()
         found = refine(folder / "refine" / t.name, path, model, meta, budget=args.refine, device=args.device,
                        resume=(folder / "refine" / t.name).exists(), progress=False,
-                       nearest=None if near is None else near[len(study["rows"])][0])
+                       nearest=None if near is None else near[i][0], masks=None if decodes is None else decodes[i])
         entry.update(refined=found["best_error"], refined_s=time.perf_counter() - t1,
                      policy_in_search=found["policy_error"])
         for label, budget, pop in (("scratch_short", args.refine, population), ("scratch", args.search, 48)):
@@ -306,6 +319,7 @@ def main():
     ap.add_argument("--imitation", type=int, default=0,
                     help="train the kept configuration afresh, first imitating this many simulated random designs")
     ap.add_argument("--imitation-epochs", type=int, default=20)
+    ap.add_argument("--mask-epochs", type=int, default=30, help="with --imitation: the mask net's (0: none)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--smoke", action="store_true", help="everything tiny: 15- against 25-voxel sheets, tens of sheets")
     args = ap.parse_args()
@@ -354,7 +368,8 @@ def main():
                 print(f"warning: {note}", flush=True)
         imitation = ImitationConfig(sheets=args.imitation, epochs=args.imitation_epochs) if args.imitation else None
         train(folder, "distribution", budget=sheets, config=config, spec=spec, device=args.device, resume=True,
-              progress=not args.quiet, label=f"{kept} to {sheets}", imitation=imitation)
+              progress=not args.quiet, label=f"{kept} to {sheets}", imitation=imitation,
+              masks=MaskConfig(epochs=args.mask_epochs) if args.imitation else None)
         card = json.loads((folder / "model_seed0.card.json").read_text())
         write(args.out, "main", {"kept": kept, "folder": str(folder), "wall_s": time.perf_counter() - t0,
                                  "sheets": card["sheets_seen"], "evaluations": card["evaluations"],
