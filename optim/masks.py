@@ -40,11 +40,13 @@ CATALOG_SIDE = 21  # grids up to this side get every fiber in the decode's catal
 
 @dataclass(frozen=True, kw_only=True)
 class MaskConfig:
-    """epochs: passes over the demonstrations (0: no mask net); batch: demonstrations per gradient step;
-    width: channels of every convolution; validation: the share held back to measure the loss on."""
+    """epochs: passes over the demonstrations (0: no mask net); batch: demonstrations per gradient step
+    (small: the net sits at the voxels' base rate for its first few hundred steps, so a few thousand
+    demonstrations need many steps an epoch); width: channels of every convolution; validation: the share
+    held back to measure the loss on."""
 
     epochs: int = 30
-    batch: int = 128
+    batch: int = 32
     learning_rate: float = 1e-3
     width: int = 64
     validation: float = 0.05
