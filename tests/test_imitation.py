@@ -169,6 +169,13 @@ def test_train_imitates_before_reinforcement_learning(tmp_path):
     start = json.loads((tmp_path / "refine" / "policy.json").read_text())
     assert genome.tolist() in start["initial_designs"] and decodes[0][0].tolist() in start["initial_designs"]
     assert start["starts"] == {"policy": 1, "library": 1, "masks": 1}
+    # So does the command line's.
+    from fibersheet.cli import main
+
+    assert main(["design", "--policy", str(policy), "--target", str(tmp_path / "t.npy"), "--refine", "20",
+                 "--run", str(tmp_path / "cli"), "--out", str(tmp_path / "cli.json")]) == 0
+    assert json.loads((tmp_path / "cli" / "policy.json").read_text())["starts"] == {"policy": 1, "library": 1,
+                                                                                    "masks": 1}
     # The held-out report's refinements start from all three.
     report = held_out_report(policy, tmp_path / "held2", refine_sheets=8, progress=False)
     assert report["refine_starts"] == ["policy", "library", "masks"]
