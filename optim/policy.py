@@ -77,15 +77,20 @@ def policy_kwargs(net: str, algo: str, action: str, log_std_init: float) -> dict
 
 
 @contextmanager
-def one_torch_thread():
-    """The network on one CPU thread while inside: the simulator's batch already runs a thread per core, and on a
-    busy two-core machine a gradient step on torch's two threads took 50 times as long as on one."""
+def torch_threads(count: int):
+    """torch on ``count`` CPU threads while inside."""
     before = th.get_num_threads()
-    th.set_num_threads(1)
+    th.set_num_threads(count)
     try:
         yield
     finally:
         th.set_num_threads(before)
+
+
+def one_torch_thread():
+    """The network on one CPU thread while inside: the simulator's batch already runs a thread per core, and on a
+    busy two-core machine a gradient step on torch's two threads took 50 times as long as on one."""
+    return torch_threads(1)
 
 
 class PolicyError(ValueError):
