@@ -182,13 +182,9 @@ def mask_designs(policy_path, meta: dict, targets, count: int, seed: int) -> lis
     designer = load_masks(path)
     if designer.n != meta["diameter_voxels"] or designer.k != meta["fibers_per_face"]:
         raise PolicyError(f"{path}: a mask net for another sheet or fiber count than the policy's")
-    return [designer.designs(_target_heights(t, meta), count, seed) for t in targets]
-
-
-def _target_heights(target, meta: dict, relax: RelaxConfig = RelaxConfig(), device: str = "cpu") -> np.ndarray:
     from sim.targets import load_target
 
-    return load_target(target, _sheet(meta), relax, device)
+    return [designer.designs(load_target(t, _sheet(meta)), count, seed) for t in targets]
 
 
 def start_shares(population: int, library: bool, masks: bool) -> dict:
@@ -197,10 +193,9 @@ def start_shares(population: int, library: bool, masks: bool) -> dict:
     own fresh designs. Without a mask net the policy gives half and the library a quarter; with one, each of
     the three a quarter (the mask net's decodes suit shapes like its training data, the policy and library
     the analytic shapes: bench/NOTES.md)."""
-    quarter = population // 4 if population >= 4 else 0
-    mask = quarter if masks else 0
-    return {"policy": max(1, (quarter if masks else population // 2)), "library": quarter if library else 0,
-            "masks": mask}
+    quarter = population // 4
+    return {"policy": max(1, quarter if masks else population // 2), "library": quarter if library else 0,
+            "masks": quarter if masks else 0}
 
 
 def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, device: str = "cpu",
@@ -260,17 +255,16 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
         paths.append(out / "targets" / f"{t.name}.npy")
         np.save(paths[-1], t.heights)
     shot = one_shot(model, meta, [t.heights for t in targets], device=device, relax=relax)
-    decodes = None
-    if refine_sheets:
-        decodes = mask_designs(policy_path, meta, [t.heights for t in targets],
-                               start_shares(refine_population(refine_sheets), False, True)["masks"], seed)
+    shares = start_shares(refine_population(refine_sheets), True, True) if refine_sheets else None
+    decodes = mask_designs(policy_path, meta, [t.heights for t in targets], shares["masks"], seed) \
+        if refine_sheets else None
     library = library_path(policy_path)
     if library is not None:
         from .evaluate import genome_to_pattern
 
         t0 = time.perf_counter()
         # As many as a refinement takes from the library; the first is the library's one-shot design.
-        count = max(1, refine_population(refine_sheets) // 4) if refine_sheets else 1
+        count = max(1, shares["library"]) if refine_sheets else 1
         near = nearest_designs(policy_path, model, meta, [t.heights for t in targets], count, device=device,
                                relax=relax)
         library_s = (time.perf_counter() - t0) / len(targets)

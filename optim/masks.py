@@ -138,7 +138,7 @@ class Features:
     def __init__(self, base, scale: tuple[float, float], n: int, device):
         import torch as th
 
-        self.th, self.n, self.device = th, n, device
+        self.th, self.n = th, n
         self.base = th.as_tensor(base, device=device)
         self.scale = th.tensor([scale[0]] + [scale[1]] * 3, device=device).view(1, FIELDS, 1)
         src, _ = symmetries(n)
@@ -185,6 +185,7 @@ def make_net(width: int):
 
 
 def torch_device(device: str) -> str:
+    """Where a network trains for a simulator on ``device``: the GPU when the simulator uses one and torch sees it."""
     import torch as th
 
     return "cuda" if device.startswith("cuda") and th.cuda.is_available() else "cpu"
@@ -244,11 +245,12 @@ def train_masks(tops: np.ndarray, genomes: np.ndarray, config: MaskConfig, *, se
             perm, total = rng.permutation(fit), 0.0
             sym = rng.integers(0, 8, size=len(perm))
             for lo in range(0, len(perm), config.batch):
-                loss = loss_of(perm[lo:lo + config.batch], sym[lo:lo + config.batch])
+                batch = slice(lo, lo + config.batch)
+                loss = loss_of(perm[batch], sym[batch])
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-                total += float(loss.detach()) * len(perm[lo:lo + config.batch])
+                total += float(loss.detach()) * len(perm[batch])
             net.eval()
             with th.no_grad():
                 v = float(loss_of(val, np.zeros(len(val), np.int64))) if len(val) else float("nan")

@@ -143,11 +143,9 @@ def rollout_plan(budget: int, fibers_per_face: int, config: RLConfig, shape: tup
 
 
 def _policy_device(config: RLConfig, device: str) -> str:
-    import torch
+    from .masks import torch_device
 
-    if config.policy_device != "auto":
-        return config.policy_device
-    return "cuda" if device.startswith("cuda") and torch.cuda.is_available() else "cpu"
+    return torch_device(device) if config.policy_device == "auto" else config.policy_device
 
 
 def _new_model(config: RLConfig, venv, plan: dict, k: int, budget: int, seed: int, policy_device: str):
