@@ -6,9 +6,13 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from sim import FiberPattern, RelaxConfig, SheetSpec, simulate
-from sim.metrics import simulation_error
+from sim.grid import disc_mask
+from sim.metrics import plane_basis, remove_plane, simulation_error
+
+CURVATURE_SIGMA = 1.0  # voxels: a fiber bends the sheet over about its own width
 
 TOP, BOTTOM = 0, 1
 
@@ -19,14 +23,51 @@ def genome_to_pattern(genome: np.ndarray) -> FiberPattern:
     return FiberPattern(tuple(map(tuple, g[TOP].tolist())), tuple(map(tuple, g[BOTTOM].tolist())))
 
 
+def second_derivatives(fields: np.ndarray, disc: np.ndarray, sigma: float) -> np.ndarray:
+    """(..., 3, n, n): d2/dx2, d2/dy2 and d2/dxdy of ``fields`` (..., n, n) per voxel squared, by derivatives of
+    a Gaussian of ``sigma`` voxels; only the fields' values on ``disc`` are read."""
+    fields = np.asarray(fields, np.float64)
+    # Continue each field past the rim with its nearest disc value so the derivatives see no false edge.
+    idx = distance_transform_edt(~disc, return_distances=False, return_indices=True)
+    filled = fields[..., idx[0], idx[1]]
+    lead = (0,) * (filled.ndim - 2)
+    return np.stack([gaussian_filter(filled, (*lead, sigma, sigma), order=(*lead, *order), mode="nearest")
+                     for order in ((2, 0), (0, 2), (1, 1))], axis=-3)
+
+
+def curvature_errors(tops: np.ndarray, target: np.ndarray, sigma: float = CURVATURE_SIGMA) -> np.ndarray:
+    """(M,): how far the curvature of each of ``tops`` (M, n, n) is from the target's (n, n, NaN off the
+    disc): the L1 miss of (hxx, hyy, sqrt(2) hxy) over the disc over the target's own. Each shape's own
+    offset and tilt are removed first (the rim's continuation would otherwise bend a tilted plane). A fiber
+    bends the sheet where it lies, so this rewards a design for the fibers it has right more locally than
+    the height error, which sums every fiber's miss over the whole disc."""
+    n = target.shape[-1]
+    disc = disc_mask(n)
+    basis = plane_basis(n, disc)
+
+    def curvature(fields):
+        flat = np.zeros(fields.shape)
+        flat[..., disc] = remove_plane(fields[..., disc], basis)
+        return second_derivatives(flat, disc, sigma)[..., disc] * np.array([1.0, 1.0, np.sqrt(2.0)])[:, None]
+
+    want = curvature(np.asarray(target, np.float64))
+    got = curvature(np.asarray(tops, np.float64))
+    scale = np.abs(want).sum()
+    if not scale > 0:
+        return np.zeros(len(tops))
+    return np.abs(got - want).sum(axis=(-2, -1)) / scale
+
+
 @dataclass
 class Scores:
-    """errors: (M,), inf for a sheet that diverged; tops: (M, n, n) metres; converged, diverged: (M,)."""
+    """errors: (M,), inf for a sheet that diverged; tops: (M, n, n) metres; converged, diverged: (M,);
+    curvature: (M,) ``curvature_errors``, inf for a sheet that diverged."""
 
     errors: np.ndarray
     tops: np.ndarray
     converged: np.ndarray
     diverged: np.ndarray
+    curvature: np.ndarray | None = None
 
 
 class Evaluator:
@@ -61,7 +102,7 @@ class Evaluator:
         n = self.spec.diameter_voxels
         if len(genomes) == 0:
             empty = np.zeros(0)
-            return Scores(empty, np.zeros((0, n, n)), empty.astype(bool), empty.astype(bool))
+            return Scores(empty, np.zeros((0, n, n)), empty.astype(bool), empty.astype(bool), empty)
         t0 = time.perf_counter()
         result = simulate([genome_to_pattern(g) for g in genomes], spec=self.spec, config=self.config,
                           device=self.device)
@@ -72,8 +113,9 @@ class Evaluator:
 
     def score(self, tops: np.ndarray, converged: np.ndarray, diverged: np.ndarray) -> Scores:
         """Scores for settled tops (M, n, n), metres, simulated elsewhere (one batch for several targets)."""
-        errors = np.full(len(tops), np.inf)
+        errors, curvature = np.full(len(tops), np.inf), np.full(len(tops), np.inf)
         ok = ~diverged
         if ok.any():
             errors[ok] = simulation_error(tops[ok], self.target, align=self.align)
-        return Scores(errors, tops, converged, diverged)
+            curvature[ok] = curvature_errors(tops[ok], self.target)
+        return Scores(errors, tops, converged, diverged, curvature)

@@ -19,7 +19,11 @@ share of each generation is the best design with the sets of two to four kept ch
 is predicted closest to the target (a change that alone makes things worse often completes another, which
 no single move finds). The pool holds one design per niche: a design that shares most of its fiber
 voxels with a better one is left out, so the moves work on several basins at once while the polish and the
-combinations work on the best. When a trial's best has not improved for ``patience`` generations the pool
+combinations work on the best. The pool, the polish and the moves' successes rank sheets by the geometric mean
+of the height error and a curvature error (``evaluate.curvature_errors``, weight ``curvature``): a design
+that has some of the true fibers right bends the sheet rightly where they lie, which the height error,
+summing every fiber's miss over the whole disc, rewards less; the design reported is the one of least
+height error. When a trial's best has not improved for ``patience`` generations the pool
 restarts from fresh designs (the best so far is kept apart and reported); fresh designs come from three
 priors (the paper's uniform draw, rows and columns, and the guide on the flat sheet).
 
@@ -33,13 +37,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from sim.fibers import fiber_mask
 from sim.grid import disc_mask
 from sim.metrics import plane_basis, remove_plane, simulation_error
 
-from .evaluate import Evaluator
+from .evaluate import Evaluator, second_derivatives
 from .ga import SearchConfig, kept_best, record_history, trial_rngs
 from .surrogate import ShapeModel, bond_features, disc_heights, fiber_features, full_tops
 
@@ -82,7 +85,10 @@ class MemeticConfig(SearchConfig):
     fibers (only with screening, once the surrogate has data); combine: the share that is the best design
     with two to four of its simulated one-fiber changes together, picked by their summed effect; niche: the
     pool keeps no design that shares more than this share of its fiber voxels with a better one in the pool
-    (0: the pool is the best designs however alike), so that several basins are worked on at once."""
+    (0: the pool is the best designs however alike), so that several basins are worked on at once;
+    curvature: the weight w of the curvature error in the score that ranks sheets for the pool, the moves'
+    successes and the polish, error^(1 - w) * curvature_error^w (0: the height error alone). The design
+    reported is always the one with the least error."""
 
     population: int = 48
     generations: int = 50
@@ -93,6 +99,7 @@ class MemeticConfig(SearchConfig):
     swap: float = 0.5
     combine: float = 0.125
     niche: float = 0.5
+    curvature: float = 0.5
 
     def __post_init__(self):
         super().__post_init__()
@@ -112,6 +119,9 @@ class MemeticConfig(SearchConfig):
         if not (isinstance(self.niche, (int, float)) and 0 <= self.niche < 1):
             raise ValueError(f"niche must be a fraction in [0, 1) (0: the pool is the best designs, however alike), "
                              f"got {self.niche!r}")
+        if not (isinstance(self.curvature, (int, float)) and 0 <= self.curvature <= 1):
+            raise ValueError(f"curvature must be a weight in [0, 1] (0: rank by the height error alone), "
+                             f"got {self.curvature!r}")
         if not 0 <= self.combine <= 1 - self.polish - self.swap:
             raise ValueError(f"combine must be a fraction in [0, 1 - polish - swap] ({1 - self.polish - self.swap:g}), "
                              f"got {self.combine!r} (polish, swap and combine are shares of one generation)")
@@ -216,15 +226,6 @@ class Guide:
         n = self.weight.shape[1]
         e, cell = divmod(int(rng.choice(self.weight.size, p=self.weight.ravel())), n * n)
         return e, *divmod(cell, n)
-
-
-def second_derivatives(field: np.ndarray, disc: np.ndarray, sigma: float) -> np.ndarray:
-    """(3, n, n): d2/dx2, d2/dy2 and d2/dxdy of ``field`` (n, n) per voxel squared, by derivatives of a Gaussian
-    of ``sigma`` voxels; only the field's values on ``disc`` are read."""
-    # Continue the field past the rim with its nearest disc value so the derivatives see no false edge.
-    idx = distance_transform_edt(~disc, return_distances=False, return_indices=True)
-    filled = field[tuple(idx)]
-    return np.stack([gaussian_filter(filled, sigma, order=order, mode="nearest") for order in ((2, 0), (0, 2), (1, 1))])
 
 
 def curvature_need(target: np.ndarray, top: np.ndarray | None, voxel_m: float) -> Guide:
@@ -563,7 +564,8 @@ def swap_children(model: ShapeModel, genome: np.ndarray, residual: np.ndarray, f
 
 @dataclass
 class MemeticState:
-    """Per trial (T): the pool (T, m, 2, k, 4) with errors (T, m) and tops (T, m, n, n); the best so far;
+    """Per trial (T): the pool (T, m, 2, k, 4) with its ranking scores (T, m; ``Memetic._ranks``, the errors when
+    the curvature weight is 0) and tops (T, m, n, n); the best so far by error;
     each move's decayed successes and uses (T, len(MOVES)); generations since the best improved; RNGs,
     history and the memo (design key -> error) of every sheet simulated."""
 
@@ -821,6 +823,7 @@ class Memetic:
         for t, (kids, parents, moves, features) in enumerate(made):
             part = slice(t * c.population, (t + 1) * c.population)
             errors, tops = scores.errors[part], scores.tops[part]
+            ranks = self._ranks(errors, None if scores.curvature is None else scores.curvature[part])
             if c.screen > 1:
                 ok = np.isfinite(errors)
                 x, y = features[ok].astype(np.float16), disc_heights(tops[ok])
@@ -832,13 +835,13 @@ class Memetic:
                 state.memo[t][key] = float(err)
             if c.combine > 0:
                 self._record_changes(state, t, kids, parents, errors, tops, n)
-            for parent, used, err in zip(parents, moves, errors):
+            for parent, used, rank in zip(parents, moves, ranks):
                 if parent >= 0:
-                    won = float(err < state.pool_errors[t][parent])
+                    won = float(rank < state.pool_errors[t][parent])
                     for i in used:
                         state.uses[t, i] += 1.0 / len(used)
                         state.successes[t, i] += won / len(used)
-            self._select(state, t, kids, keys, errors, tops)
+            self._select(state, t, kids, keys, ranks, errors, tops)
             if c.combine > 0 and state.changes[t] is not None:
                 # The pool is sorted, so its first design is the best, which the next generation combines on.
                 state.changes[t] = state.changes[t].rebase(state.pool[t][0]) if len(state.pool[t]) else None
@@ -848,6 +851,15 @@ class Memetic:
                        np.stack([scores.errors[t * c.population:(t + 1) * c.population] for t in range(c.trials)]),
                        state.evaluations)
         return state
+
+    def _ranks(self, errors: np.ndarray, curvature: np.ndarray | None) -> np.ndarray:
+        """The score the pool is ranked by: error^(1 - w) * curvature^w (inf where the sheet diverged)."""
+        w = self.config.curvature
+        if w == 0 or curvature is None:
+            return errors
+        with np.errstate(invalid="ignore"):
+            ranks = errors ** (1 - w) * curvature ** w
+        return np.where(np.isfinite(errors), ranks, np.inf)
 
     def _record_changes(self, state, t, kids, parents, errors, tops, n):
         """Keep the exact heights change of every simulated child that differs from the best design in one
@@ -869,10 +881,11 @@ class Memetic:
             changes.add([slots[i] for i in one], [kids[i][slots[i]] for i in one], heights[one] - here)
         state.changes[t] = changes
 
-    def _select(self, state, t, kids, keys, errors, tops):
-        """(pool + children) -> the best ``elites`` (all distinct, since every child is new); restart on a stall."""
+    def _select(self, state, t, kids, keys, ranks, errors, tops):
+        """(pool + children) -> the best ``elites`` by rank (all distinct, since every child is new); the best so
+        far by error; restart when it stalls."""
         genomes = np.concatenate([state.pool[t], kids])
-        errs = np.concatenate([state.pool_errors[t], errors])
+        errs = np.concatenate([state.pool_errors[t], ranks])
         tps = np.concatenate([state.pool_tops[t], tops])
         order = np.argsort(errs, kind="stable")
         order = order[np.isfinite(errs[order])]

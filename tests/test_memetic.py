@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from optim.evaluate import Evaluator, genome_to_pattern
+from optim.evaluate import Evaluator, curvature_errors, genome_to_pattern
 from optim.memetic import (
     COMBINE_DEPTH,
     MOVES,
@@ -128,6 +128,41 @@ def test_same_seed_same_run_and_the_budget_is_exact(axis_target, settings):
     assert errors == sorted(errors, reverse=True)
 
 
+def test_curvature_error_is_zero_on_the_target_and_blind_to_offset_and_tilt(axis_target):
+    x, y = np.meshgrid(np.arange(15), np.arange(15), indexing="ij")
+    tilted = axis_target + 0.003 - 2e-4 * x + 1e-4 * y
+    other = simulate(FiberPattern(top=((0, 7, 14, 7),)), spec=TINY).top[0]
+    errors = curvature_errors(np.stack([axis_target, tilted, other]), np.where(np.isfinite(axis_target), axis_target,
+                                                                               np.nan))
+    np.testing.assert_allclose(errors[:2], 0.0, atol=1e-9)
+    assert errors[2] > 0.3
+
+
+def test_the_reported_best_is_the_least_error_whatever_ranks_the_pool(axis_target):
+    """Ranked by curvature alone, the pool's first design need not have the least error; the reported best
+    must still be the sheet of least error among all simulated, and the history its running minimum."""
+    seen = []
+
+    class Recording(Evaluator):
+        def score(self, tops, converged, diverged):
+            scores = super().score(tops, converged, diverged)
+            seen.append(scores.errors)
+            return scores
+
+    evaluator = Recording(axis_target, TINY)
+    method = Memetic(MemeticConfig(fibers_per_face=3, population=12, generations=10**6, seed=3, curvature=1.0))
+    state = method.start(evaluator)
+    while state.evaluations + 12 <= 60:
+        state = method.step(state, evaluator)
+    errors = np.concatenate(seen)
+    assert method.best(state)[0]["error"] == errors.min()
+    assert [r["best_error"] for r in state.history] == np.minimum.accumulate([e.min() for e in seen]).tolist()
+    ranks = state.pool_errors[0]
+    assert np.all(np.diff(ranks) >= 0)
+    # The pool is ordered by curvature error here, which the height errors of its designs need not follow.
+    assert not np.allclose(ranks, [simulation_error(t, axis_target) for t in state.pool_tops[0]])
+
+
 def test_trials_are_independent(axis_target):
     _, alone, _ = run(axis_target, 36, seed=2, trials=1, population=12)
     _, side, _ = run(axis_target, 36, seed=2, trials=2, population=12)
@@ -136,12 +171,12 @@ def test_trials_are_independent(axis_target):
 
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
-    design itself (under 1 %). With the default search (screened, with swaps, combining and niches) seed 7
-    reaches 0 % at 240 sheets, seeds 0 and 1 within 480, and seed 9 stalls at 1.9 % in a basin where both
-    fibers are a voxel off centre and a short spare fiber beside each compensates (without niches seeds 1,
-    7 and 9 of 0-11 got under 1 % within 480 sheets). Leaving it takes four changes at once, whose effects
-    do not add up on this small sheet, so neither the swaps nor the combinations see it (without swaps
-    seeds 1 and 2 of 0-3 reach 0 %; unscreened, all four within 288)."""
+    design itself (under 1 %). With the default search seed 7 reaches it within 240 sheets, with the
+    curvature ranking and without it. Before the ranking, seeds 0 and 1 did within 480, and seed 9 stalled
+    at 1.9 % in a basin where both fibers are a voxel off centre and a short spare fiber beside each
+    compensates (without niches seeds 1, 7 and 9 of 0-11 got under 1 % within 480 sheets). Leaving it takes
+    four changes at once, whose effects do not add up on this small sheet, so neither the swaps nor the
+    combinations see it (without swaps seeds 1 and 2 of 0-3 reach 0 %; unscreened, all four within 288)."""
     design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
     target = simulate(design, spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
@@ -172,6 +207,8 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(combine=0.5)
     with pytest.raises(ValueError, match=r"niche must be a fraction in \[0, 1\)"):
         MemeticConfig(niche=1.0)
+    with pytest.raises(ValueError, match=r"curvature must be a weight in \[0, 1\]"):
+        MemeticConfig(curvature=1.5)
     assert MemeticConfig(population=4).elites == 4
 
 
