@@ -61,13 +61,22 @@ def curvature_errors(tops: np.ndarray, target: np.ndarray, sigma: float = CURVAT
 @dataclass
 class Scores:
     """errors: (M,), inf for a sheet that diverged; tops: (M, n, n) metres; converged, diverged: (M,);
-    curvature: (M,) ``curvature_errors``, inf for a sheet that diverged."""
+    target: (n, n), what they were scored against."""
 
     errors: np.ndarray
     tops: np.ndarray
     converged: np.ndarray
     diverged: np.ndarray
-    curvature: np.ndarray | None = None
+    target: np.ndarray | None = None
+
+    def curvature(self) -> np.ndarray:
+        """(M,): ``curvature_errors`` of the tops, inf for a sheet that diverged; computed on request, since
+        only a search that ranks by curvature needs it."""
+        out = np.full(len(self.errors), np.inf)
+        ok = np.isfinite(self.errors)
+        if ok.any():
+            out[ok] = curvature_errors(self.tops[ok], self.target)
+        return out
 
 
 class Evaluator:
@@ -102,7 +111,7 @@ class Evaluator:
         n = self.spec.diameter_voxels
         if len(genomes) == 0:
             empty = np.zeros(0)
-            return Scores(empty, np.zeros((0, n, n)), empty.astype(bool), empty.astype(bool), empty)
+            return Scores(empty, np.zeros((0, n, n)), empty.astype(bool), empty.astype(bool), self.target)
         t0 = time.perf_counter()
         result = simulate([genome_to_pattern(g) for g in genomes], spec=self.spec, config=self.config,
                           device=self.device)
@@ -113,9 +122,8 @@ class Evaluator:
 
     def score(self, tops: np.ndarray, converged: np.ndarray, diverged: np.ndarray) -> Scores:
         """Scores for settled tops (M, n, n), metres, simulated elsewhere (one batch for several targets)."""
-        errors, curvature = np.full(len(tops), np.inf), np.full(len(tops), np.inf)
+        errors = np.full(len(tops), np.inf)
         ok = ~diverged
         if ok.any():
             errors[ok] = simulation_error(tops[ok], self.target, align=self.align)
-            curvature[ok] = curvature_errors(tops[ok], self.target)
-        return Scores(errors, tops, converged, diverged, curvature)
+        return Scores(errors, tops, converged, diverged, self.target)

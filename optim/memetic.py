@@ -820,10 +820,11 @@ class Memetic:
             state.changes = [None] * c.trials
         state.successes *= DECAY
         state.uses *= DECAY
+        curvature = scores.curvature() if c.curvature > 0 else None
         for t, (kids, parents, moves, features) in enumerate(made):
             part = slice(t * c.population, (t + 1) * c.population)
             errors, tops = scores.errors[part], scores.tops[part]
-            ranks = self._ranks(errors, None if scores.curvature is None else scores.curvature[part])
+            ranks = self._ranks(errors, None if curvature is None else curvature[part])
             if c.screen > 1:
                 ok = np.isfinite(errors)
                 x, y = features[ok].astype(np.float16), disc_heights(tops[ok])
@@ -853,13 +854,12 @@ class Memetic:
         return state
 
     def _ranks(self, errors: np.ndarray, curvature: np.ndarray | None) -> np.ndarray:
-        """The score the pool is ranked by: error^(1 - w) * curvature^w (inf where the sheet diverged)."""
-        w = self.config.curvature
-        if w == 0 or curvature is None:
+        """The score the pool is ranked by: error^(1 - w) * curvature^w (inf where the sheet diverged); the
+        error itself when w is 0 (``curvature`` None)."""
+        if curvature is None:
             return errors
-        with np.errstate(invalid="ignore"):
-            ranks = errors ** (1 - w) * curvature ** w
-        return np.where(np.isfinite(errors), ranks, np.inf)
+        w = self.config.curvature
+        return errors ** (1 - w) * curvature ** w  # a diverged sheet's error and curvature are both inf
 
     def _record_changes(self, state, t, kids, parents, errors, tops, n):
         """Keep the exact heights change of every simulated child that differs from the best design in one
