@@ -70,13 +70,16 @@ class ShapeModel:
         cols = np.linspace(0, y.shape[1] - 1, min(LOO_OUTPUTS, y.shape[1])).astype(int)
         best = None
         for r in RIDGES:
-            inv = 1.0 / (s + r * scale)
-            alpha = u @ (inv[:, None] * uty[:, cols])
-            diag = (u ** 2) @ inv
-            loo = float(np.mean((alpha / diag[:, None]) ** 2))  # e_i = alpha_i / G_ii
+            # The mean is fitted too, so the hat matrix is 1/m + K (K + r)^-1: the centred kernel's null
+            # direction, the constant, must not count as a direction the ridge shrinks.
+            shrink = s / (s + r * scale)
+            hat = 1.0 / len(x) + (u ** 2) @ shrink
+            residual = yc[:, cols] - u @ (shrink[:, None] * uty[:, cols])
+            loo = float(np.mean((residual / np.maximum(1.0 - hat, 1e-9)[:, None]) ** 2))  # e_i = r_i / (1 - H_ii)
             if best is None or loo < best[0]:
                 best = (loo, r)
-        self.ridge = best[1]
+        self.loo_error, self.ridge = best
+        self.loo_outputs = cols
         self.alpha = u @ ((1.0 / (s + self.ridge * scale))[:, None] * uty)
 
     def predict(self, x: np.ndarray) -> np.ndarray:

@@ -33,6 +33,20 @@ def test_the_model_is_exact_on_a_linear_response_and_picks_its_ridge():
     assert ShapeModel(x, rng.normal(size=(60, 30))).ridge >= 1.0
 
 
+def test_the_leave_one_out_error_is_the_error_on_new_sheets():
+    """The ridge is picked by the leave-one-out error, and the blend with the plate weighs by it, so it must
+    estimate the error on data the model has not seen, at every ridge (it once counted the fitted mean's
+    direction as shrunk, which made a tiny ridge look 10^4 times better than it is)."""
+    rng = np.random.default_rng(5)
+    w = rng.normal(size=(40, 20))
+    x, test = rng.random((60, 40)), rng.random((4000, 40))
+    noise = lambda m: rng.normal(scale=2.0, size=(m, 20))  # noqa: E731
+    model = ShapeModel(x, x @ w + noise(60))
+    cols = model.loo_outputs
+    fresh = np.mean((model.predict(test)[:, cols] - (test @ w + noise(4000))[:, cols]) ** 2)
+    assert 0.75 < model.loo_error / fresh < 1.33
+
+
 def test_disc_heights_round_trip():
     tops = np.random.default_rng(1).random((3, 15, 15))
     back = full_tops(disc_heights(tops), 15)
