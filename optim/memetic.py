@@ -27,6 +27,13 @@ height error. When a trial's best has not improved for ``patience`` generations 
 restarts from fresh designs (the best so far is kept apart and reported); fresh designs come from three
 priors (the paper's uniform draw, rows and columns, and the guide on the flat sheet).
 
+From the second generation a linear surrogate of the settled heights screens the candidates (``screen``
+drawn per sheet simulated), picks the swaps and lays ``designs`` whole designs a generation from no fibers,
+fiber by fiber. By default it is a blend: a bending plate whose rest curvature the fibers' bonds set
+(``plate.PlateModel``: the grid fixes the map, two scales are fitted, so it is useful from the first
+sixteen sheets), and ridge regression on the trial's sheets (``surrogate.ShapeModel``), which learns what
+the plate's linear physics leaves out once it has the sheets; each is weighted by the other's error.
+
 Two genomes that put fibers on the same voxels are the same sheet, so designs are keyed by their fiber
 masks: no sheet is simulated twice, and every generation simulates exactly ``population`` new sheets per
 trial, which makes the budget exact.
@@ -44,6 +51,7 @@ from sim.metrics import plane_basis, remove_plane, simulation_error
 
 from .evaluate import Evaluator, second_derivatives
 from .ga import SearchConfig, kept_best, record_history, trial_rngs
+from .plate import Blend, PlateModel
 from .surrogate import ShapeModel, bond_features, disc_heights, fiber_features, full_tops
 
 MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop", "face", "cross", "add", "add_axis",
@@ -72,6 +80,7 @@ COMBINE_MEMORY = 256
 COMBINE_DEPTH = 4
 # Candidate kinds: drawn by the moves, swaps chosen by the surrogate, combinations of simulated changes.
 MOVED, SWAPPED, COMBINED = 0, 1, 2
+SURROGATES = ("plate", "learned", "blend")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,8 +96,13 @@ class MemeticConfig(SearchConfig):
     pool keeps no design that shares more than this share of its fiber voxels with a better one in the pool
     (0: the pool is the best designs however alike), so that several basins are worked on at once;
     curvature: the weight w of the curvature error in the score that ranks sheets for the pool, the moves'
-    successes and the polish, error^(1 - w) * curvature_error^w (0: the height error alone). The design
-    reported is always the one with the least error."""
+    successes and the polish, error^(1 - w) * curvature_error^w (0: the height error alone); surrogate:
+    the model that screens, swaps and designs: "plate" (``plate.PlateModel``, a bending plate with two
+    scales fitted to the trial's sheets), "learned" (``surrogate.ShapeModel``, ridge regression on them, which
+    needs two generations of data before it screens) or "blend" (``plate.Blend``, the two weighted by their
+    errors); designs: how many designs per generation the surrogate lays from no fibers (``designed``), each
+    from a fresh catalog, offered with the swaps (and, once the surrogate has data, at restarts). The
+    design reported is always the one with the least error."""
 
     population: int = 48
     generations: int = 50
@@ -100,6 +114,8 @@ class MemeticConfig(SearchConfig):
     combine: float = 0.125
     niche: float = 0.5
     curvature: float = 0.5
+    surrogate: str = "blend"
+    designs: int = 4
 
     def __post_init__(self):
         super().__post_init__()
@@ -122,6 +138,10 @@ class MemeticConfig(SearchConfig):
         if not (isinstance(self.curvature, (int, float)) and 0 <= self.curvature <= 1):
             raise ValueError(f"curvature must be a weight in [0, 1] (0: rank by the height error alone), "
                              f"got {self.curvature!r}")
+        if not isinstance(self.designs, int) or self.designs < 0:
+            raise ValueError(f"designs must be a whole number per generation (0: none), got {self.designs!r}")
+        if self.surrogate not in SURROGATES:
+            raise ValueError(f"surrogate must be one of {', '.join(SURROGATES)}, got {self.surrogate!r}")
         if not 0 <= self.combine <= 1 - self.polish - self.swap:
             raise ValueError(f"combine must be a fraction in [0, 1 - polish - swap] ({1 - self.polish - self.swap:g}), "
                              f"got {self.combine!r} (polish, swap and combine are shares of one generation)")
@@ -562,6 +582,35 @@ def swap_children(model: ShapeModel, genome: np.ndarray, residual: np.ndarray, f
     return children
 
 
+def designed(model, residual: np.ndarray, fibers: np.ndarray, gain: np.ndarray, k: int, n: int) -> np.ndarray:
+    """A design (2, k, 4) laid fiber by fiber from no fibers by the surrogate: each step adds the catalog
+    fiber (``fibers`` (C, 4), effects ``gain`` from ``fiber_effects``) on a face with a free slot that the
+    model predicts leaves the least L1 miss, until none lowers it; then two sweeps that replace each fiber
+    in turn by the best one for it. ``residual`` (q',) is the model's heights of the sheet with no fibers
+    less the target's, flattened as ``gain`` is. Free slots keep the inert fiber (or a random one on grids
+    without it, as the swaps' catalog gives)."""
+    inert = inert_fiber(n)
+    genome = np.tile(inert if inert is not None else fibers[0], (2, k, 1))
+    chosen = -np.ones((2, k), np.int64)
+    r = residual.astype(np.float32)
+    for _ in range(2 * k):
+        miss = np.abs(r[None, None] + gain).sum(axis=-1)  # (2, C)
+        miss[(chosen >= 0).all(axis=1)] = np.inf
+        f, c = np.unravel_index(int(np.argmin(miss)), miss.shape)
+        if not miss[f, c] < np.abs(r).sum():
+            break
+        slot = int(np.argmax(chosen[f] < 0))
+        chosen[f, slot], r = c, r + gain[f, c]
+    for _ in range(2):
+        for f, slot in zip(*np.nonzero(chosen >= 0)):
+            without = r - gain[f, chosen[f, slot]]
+            chosen[f, slot] = int(np.argmin(np.abs(without[None] + gain[f]).sum(axis=-1)))
+            r = without + gain[f, chosen[f, slot]]
+    for f, slot in zip(*np.nonzero(chosen >= 0)):
+        genome[f, slot] = fibers[chosen[f, slot]]
+    return genome
+
+
 @dataclass
 class MemeticState:
     """Per trial (T): the pool (T, m, 2, k, 4) with its ranking scores (T, m; ``Memetic._ranks``, the errors when
@@ -673,6 +722,8 @@ class Memetic:
                 take(child, best, [])
             if model is not None and c.swap > 0:
                 self._swaps(t, state, evaluator, model, order, int(c.swap * count), take)
+        if model is not None and c.designs:
+            self._designs(t, state, evaluator, model, c.designs, take)
         while len(kids) < count:
             for _ in range(100):
                 if len(pool) == 0:
@@ -743,6 +794,22 @@ class Memetic:
                     break
                 given += take(child, j, [], kind=SWAPPED)
 
+    def _designs(self, t, state, evaluator, model, quota, take):
+        """Offer ``take`` up to ``quota`` designs laid from no fibers by the surrogate, each from a fresh
+        catalog."""
+        n, k, rng = evaluator.spec.diameter_voxels, self.config.fibers_per_face, state.rngs[t]
+        disc = disc_mask(n)
+        outputs = output_voxels(n)
+        flatten = flattener(evaluator, outputs)
+        inert = inert_fiber(n)
+        for _ in range(quota):
+            fibers = swap_catalog(rng, n, SWAP_FIBERS)
+            gain = fiber_effects(model, fiber_features(fibers, n), outputs, flatten)
+            empty = np.tile(inert if inert is not None else fibers[0], (2, k, 1))
+            bare = model.predict(bond_features(empty[None], n))[0]
+            residual = flatten(bare[outputs] - evaluator.target[disc][outputs])
+            take(designed(model, residual, fibers, gain, k, n), -1, [], kind=SWAPPED)
+
     def start(self, evaluator: Evaluator) -> MemeticState:
         return self.step(self.start_state(evaluator), evaluator)
 
@@ -773,8 +840,9 @@ class Memetic:
         state.pending = []
         for t in range(c.trials):
             data = state.data[t]
-            screening = c.screen > 1 and len(state.pool[t]) and data is not None and len(data[0]) >= 2 * c.population
-            model = ShapeModel(*data) if screening else None
+            screening = (c.screen > 1 and (len(state.pool[t]) or c.designs) and data is not None
+                         and len(data[0]) >= self._needs())
+            model = self._model(data, n) if screening else None
             kids, parents, moves, kinds = self._children(t, state, evaluator, c.screen * c.population if screening
                                                          else c.population, model)
             features = bond_features(kids, n) if c.screen > 1 else None
@@ -784,6 +852,19 @@ class Memetic:
                 parents, moves = [parents[i] for i in pick], [moves[i] for i in pick]
             state.pending.append((kids, parents, moves, features))
         return np.concatenate([kids for kids, *_ in state.pending])
+
+    def _needs(self) -> int:
+        """Simulated sheets a trial's surrogate needs before it screens: the plate fits two numbers, so one
+        generation; the learned model thousands, so two."""
+        return self.config.population * (2 if self.config.surrogate == "learned" else 1)
+
+    def _model(self, data, n: int):
+        x, y = data
+        kind = self.config.surrogate
+        if kind == "learned":
+            return ShapeModel(x, y)
+        plate = PlateModel(x, y, n)
+        return plate if kind == "plate" else Blend(plate, ShapeModel(x, y), x, y)
 
     def _screen(self, t, state, evaluator, model, kids, parents, features, kinds) -> np.ndarray:
         """Indices of the population candidates to simulate: every combination (built on simulated changes,

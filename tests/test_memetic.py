@@ -16,6 +16,7 @@ from optim.memetic import (
     combined_children,
     curvature_need,
     design_key,
+    designed,
     distinct,
     extend_to_rim,
     fiber_effects,
@@ -209,6 +210,10 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(niche=1.0)
     with pytest.raises(ValueError, match=r"curvature must be a weight in \[0, 1\]"):
         MemeticConfig(curvature=1.5)
+    with pytest.raises(ValueError, match="surrogate must be one of plate, learned, blend, got .ridge."):
+        MemeticConfig(surrogate="ridge")
+    with pytest.raises(ValueError, match="designs must be"):
+        MemeticConfig(designs=-1)
     assert MemeticConfig(population=4).elites == 4
 
 
@@ -275,6 +280,24 @@ def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear():
     assert design_key(kids[0], n) == design_key(truth, n)
     changed = [int((k != two).any(axis=-1).sum()) for k in kids]
     assert set(changed[:chains]) <= {2, 3} and set(changed[chains:]) == {1}
+
+
+def test_a_design_laid_by_a_linear_model_is_the_target_design():
+    """Where the heights are exactly linear in the bond features and the catalog holds the target's fibers,
+    laying fibers from none by the model's predicted miss rebuilds the target design."""
+    n = 15
+    rng = np.random.default_rng(2)
+    designs = np.stack([rng.integers(0, n, size=(2, 2, 4)) for _ in range(80)])
+    weights = rng.normal(size=(bond_features(designs[:1], n).shape[1], 40))
+    model = ShapeModel(bond_features(designs, n), bond_features(designs, n) @ weights)
+    truth = np.array([[[0, 4, 14, 4], [2, 2, 9, 12]], [[7, 0, 7, 14], [1, 3, 13, 5]]])
+    fibers = np.concatenate([swap_catalog(rng, n, 64), truth.reshape(-1, 4)])
+    outputs = np.arange(40)
+    gain = fiber_effects(model, fiber_features(fibers, n), outputs, lambda v: v)
+    height = lambda g: (bond_features(g[None], n) @ weights)[0]  # noqa: E731
+    empty = np.zeros((2, 2, 4), np.int64)  # the inert fiber: off the disc
+    got = designed(model, height(empty) - height(truth), fibers, gain, 2, n)
+    assert design_key(got, n) == design_key(truth, n)
 
 
 def test_combining_finds_the_pair_that_no_single_change_suggests():
