@@ -255,20 +255,25 @@ def test_initial_design_is_simulated_first(axis_target):
         Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known[:, :2])
 
 
+def linear_world(seed: int, outputs: int, truth: np.ndarray, n: int):
+    """A model fitted to heights exactly linear in the bond features, a catalog that holds the fibers of
+    ``truth``, their effects, the exact heights of a design and the outputs read."""
+    rng = np.random.default_rng(seed)
+    designs = np.stack([rng.integers(0, n, size=(2, 2, 4)) for _ in range(80)])
+    weights = rng.normal(size=(bond_features(designs[:1], n).shape[1], outputs))
+    model = ShapeModel(bond_features(designs, n), bond_features(designs, n) @ weights)
+    fibers = np.concatenate([swap_catalog(rng, n, 64), truth.reshape(-1, 4)])
+    gain = fiber_effects(model, fiber_features(fibers, n), np.arange(outputs), lambda v: v)
+    return model, fibers, gain, lambda g: (bond_features(g[None], n) @ weights)[0], np.arange(outputs)
+
+
 def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear():
     """Heights that are exactly linear in the bond features: the one-fiber swap the model ranks first is
     the target design's own fiber, and the greedy chain from the best first swap restores a design two
     fibers away."""
     n = 15
-    rng = np.random.default_rng(4)
-    designs = np.stack([rng.integers(0, n, size=(2, 2, 4)) for _ in range(80)])
-    weights = rng.normal(size=(bond_features(designs[:1], n).shape[1], 30))
-    model = ShapeModel(bond_features(designs, n), bond_features(designs, n) @ weights)
     truth = np.array([[[0, 4, 14, 4], [2, 2, 9, 12]], [[7, 0, 7, 14], [0, 0, 0, 0]]])
-    fibers = np.concatenate([swap_catalog(rng, n, 64), truth.reshape(-1, 4)])
-    outputs = np.arange(30)
-    gain = fiber_effects(model, fiber_features(fibers, n), outputs, lambda v: v)
-    height = lambda g: (bond_features(g[None], n) @ weights)[0]  # noqa: E731
+    model, fibers, gain, height, outputs = linear_world(4, 30, truth, n)
     one = truth.copy()
     one[0, 1] = [5, 5, 5, 5]
     kids = swap_children(model, one, height(one) - height(truth), fibers, gain, outputs, lambda v: v, n, 8)
@@ -286,15 +291,8 @@ def test_a_design_laid_by_a_linear_model_is_the_target_design():
     """Where the heights are exactly linear in the bond features and the catalog holds the target's fibers,
     laying fibers from none by the model's predicted miss rebuilds the target design."""
     n = 15
-    rng = np.random.default_rng(2)
-    designs = np.stack([rng.integers(0, n, size=(2, 2, 4)) for _ in range(80)])
-    weights = rng.normal(size=(bond_features(designs[:1], n).shape[1], 40))
-    model = ShapeModel(bond_features(designs, n), bond_features(designs, n) @ weights)
     truth = np.array([[[0, 4, 14, 4], [2, 2, 9, 12]], [[7, 0, 7, 14], [1, 3, 13, 5]]])
-    fibers = np.concatenate([swap_catalog(rng, n, 64), truth.reshape(-1, 4)])
-    outputs = np.arange(40)
-    gain = fiber_effects(model, fiber_features(fibers, n), outputs, lambda v: v)
-    height = lambda g: (bond_features(g[None], n) @ weights)[0]  # noqa: E731
+    model, fibers, gain, height, _ = linear_world(2, 40, truth, n)
     empty = np.zeros((2, 2, 4), np.int64)  # the inert fiber: off the disc
     got = designed(model, height(empty) - height(truth), fibers, gain, 2, n)
     assert design_key(got, n) == design_key(truth, n)
