@@ -101,8 +101,8 @@ class MemeticConfig(SearchConfig):
     scales fitted to the trial's sheets), "learned" (``surrogate.ShapeModel``, ridge regression on them, which
     needs two generations of data before it screens) or "blend" (``plate.Blend``, the two weighted by their
     errors); designs: how many designs per generation the surrogate lays from no fibers (``designed``), each
-    from a fresh catalog, offered with the swaps (and, once the surrogate has data, at restarts). The
-    design reported is always the one with the least error."""
+    from a random half of the swaps' catalog, offered with the swaps (and, once the surrogate has data, at
+    restarts). The design reported is always the one with the least error."""
 
     population: int = 48
     generations: int = 50
@@ -720,10 +720,13 @@ class Memetic:
                 if len(kids) >= polish:
                     break
                 take(child, best, [])
-            if model is not None and c.swap > 0:
-                self._swaps(t, state, evaluator, model, order, int(c.swap * count), take)
-        if model is not None and c.designs:
-            self._designs(t, state, evaluator, model, c.designs, take)
+        catalog = None
+        if model is not None and (c.designs or (c.swap > 0 and len(pool))):
+            catalog = self._catalog(rng, evaluator, model)  # one a generation: its effects cost the most
+        if catalog is not None and c.swap > 0 and len(pool):
+            self._swaps(t, state, evaluator, model, order, int(c.swap * count), take, catalog)
+        if catalog is not None and c.designs:
+            self._designs(t, state, evaluator, model, c.designs, take, catalog)
         while len(kids) < count:
             for _ in range(100):
                 if len(pool) == 0:
@@ -768,16 +771,24 @@ class Memetic:
                 break
             given += take(child, best, [], kind=COMBINED)
 
-    def _swaps(self, t, state, evaluator, model, order, quota, take):
+    @staticmethod
+    def _catalog(rng, evaluator, model) -> tuple[np.ndarray, np.ndarray]:
+        """A fresh catalog of SWAP_FIBERS fibers (C, 4) and the effects the model predicts for them
+        (``fiber_effects``), for the generation's swaps and designs."""
+        n = evaluator.spec.diameter_voxels
+        outputs = output_voxels(n)
+        fibers = swap_catalog(rng, n, SWAP_FIBERS)
+        return fibers, fiber_effects(model, fiber_features(fibers, n), outputs, flattener(evaluator, outputs))
+
+    def _swaps(self, t, state, evaluator, model, order, quota, take, catalog):
         """Offer ``take`` up to ``quota`` swap children: half of the best pool design, the rest of the next
-        two."""
-        n, rng = evaluator.spec.diameter_voxels, state.rngs[t]
+        two; ``catalog`` from ``_catalog``."""
+        n = evaluator.spec.diameter_voxels
         disc = disc_mask(n)
         outputs = output_voxels(n)
         target = evaluator.target[disc][outputs]
         flatten = flattener(evaluator, outputs)
-        fibers = swap_catalog(rng, n, SWAP_FIBERS)
-        gain = fiber_effects(model, fiber_features(fibers, n), outputs, flatten)  # once for every parent
+        fibers, gain = catalog
         parents = [int(j) for j in order[:3]]
         shares = [quota - quota // 2] + [quota // 2 // max(len(parents) - 1, 1)] * (len(parents) - 1)
         for j, share in zip(parents, shares):
@@ -794,21 +805,20 @@ class Memetic:
                     break
                 given += take(child, j, [], kind=SWAPPED)
 
-    def _designs(self, t, state, evaluator, model, quota, take):
-        """Offer ``take`` up to ``quota`` designs laid from no fibers by the surrogate, each from a fresh
-        catalog."""
+    def _designs(self, t, state, evaluator, model, quota, take, catalog):
+        """Offer ``take`` up to ``quota`` designs laid from no fibers by the surrogate, each from a random
+        half of the generation's ``catalog``, so that they differ."""
         n, k, rng = evaluator.spec.diameter_voxels, self.config.fibers_per_face, state.rngs[t]
         disc = disc_mask(n)
         outputs = output_voxels(n)
-        flatten = flattener(evaluator, outputs)
+        fibers, gain = catalog
         inert = inert_fiber(n)
+        empty = np.tile(inert if inert is not None else fibers[0], (2, k, 1))
+        bare = model.predict(bond_features(empty[None], n))[0]
+        residual = flattener(evaluator, outputs)(bare[outputs] - evaluator.target[disc][outputs])
         for _ in range(quota):
-            fibers = swap_catalog(rng, n, SWAP_FIBERS)
-            gain = fiber_effects(model, fiber_features(fibers, n), outputs, flatten)
-            empty = np.tile(inert if inert is not None else fibers[0], (2, k, 1))
-            bare = model.predict(bond_features(empty[None], n))[0]
-            residual = flatten(bare[outputs] - evaluator.target[disc][outputs])
-            take(designed(model, residual, fibers, gain, k, n), -1, [], kind=SWAPPED)
+            half = rng.random(len(fibers)) < 0.5
+            take(designed(model, residual, fibers[half], gain[:, half], k, n), -1, [], kind=SWAPPED)
 
     def start(self, evaluator: Evaluator) -> MemeticState:
         return self.step(self.start_state(evaluator), evaluator)
