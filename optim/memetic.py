@@ -582,15 +582,14 @@ def swap_children(model: ShapeModel, genome: np.ndarray, residual: np.ndarray, f
     return children
 
 
-def designed(model, residual: np.ndarray, fibers: np.ndarray, gain: np.ndarray, k: int, n: int) -> np.ndarray:
-    """A design (2, k, 4) laid fiber by fiber from no fibers by the surrogate: each step adds the catalog
-    fiber (``fibers`` (C, 4), effects ``gain`` from ``fiber_effects``) on a face with a free slot that the
-    model predicts leaves the least L1 miss, until none lowers it; then two sweeps that replace each fiber
-    in turn by the best one for it. ``residual`` (q',) is the model's heights of the sheet with no fibers
-    less the target's, flattened as ``gain`` is. Free slots keep the inert fiber (or a random one on grids
-    without it, as the swaps' catalog gives)."""
-    inert = inert_fiber(n)
-    genome = np.tile(inert if inert is not None else fibers[0], (2, k, 1))
+def designed(base: np.ndarray, residual: np.ndarray, fibers: np.ndarray, gain: np.ndarray) -> np.ndarray:
+    """A design laid fiber by fiber into ``base`` (2, k, 4), a design with no fiber on the disc, by the
+    surrogate: each step adds the catalog fiber (``fibers`` (C, 4), effects ``gain`` from ``fiber_effects``)
+    on a face with a free slot that the model predicts leaves the least L1 miss, until none lowers it; then
+    two sweeps that replace each fiber in turn by the best one for it. ``residual`` (q',) is the model's
+    heights of ``base`` less the target's, flattened as ``gain`` is. Slots left free keep base's fibers."""
+    genome = base.copy()
+    k = base.shape[1]
     chosen = -np.ones((2, k), np.int64)
     r = residual.astype(np.float32)
     for _ in range(2 * k):
@@ -818,7 +817,7 @@ class Memetic:
         residual = flattener(evaluator, outputs)(bare[outputs] - evaluator.target[disc][outputs])
         for _ in range(quota):
             half = rng.random(len(fibers)) < 0.5
-            take(designed(model, residual, fibers[half], gain[:, half], k, n), -1, [], kind=SWAPPED)
+            take(designed(empty, residual, fibers[half], gain[:, half]), -1, [], kind=SWAPPED)
 
     def start(self, evaluator: Evaluator) -> MemeticState:
         return self.step(self.start_state(evaluator), evaluator)

@@ -130,7 +130,9 @@ class Blend:
 
     def __init__(self, plate: PlateModel, learned, x: np.ndarray, y: np.ndarray):
         cols = learned.loo_outputs
-        miss = plate.predict(np.asarray(x, np.float64))[:, cols] - np.asarray(y, np.float64)[:, cols]
+        # Only the leave-one-out outputs: the full prediction of every sheet would cost q / len(cols) as much.
+        fitted = plate.y_mean[cols] + np.asarray(x, np.float64) @ plate.weights[:, cols]
+        miss = fitted - np.asarray(y, np.float64)[:, cols]
         plate_error = float(np.mean(miss ** 2))
         total = plate_error + learned.loo_error
         self.plate_weight = learned.loo_error / total if total > 0 else 1.0

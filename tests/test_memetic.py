@@ -293,9 +293,9 @@ def test_a_design_laid_by_a_linear_model_is_the_target_design():
     laying fibers from none by the model's predicted miss rebuilds the target design."""
     n = 15
     truth = np.array([[[0, 4, 14, 4], [2, 2, 9, 12]], [[7, 0, 7, 14], [1, 3, 13, 5]]])
-    model, fibers, gain, height, _ = linear_world(2, 40, truth, n)
+    _, fibers, gain, height, _ = linear_world(2, 40, truth, n)
     empty = np.zeros((2, 2, 4), np.int64)  # the inert fiber: off the disc
-    got = designed(model, height(empty) - height(truth), fibers, gain, 2, n)
+    got = designed(empty, height(empty) - height(truth), fibers, gain)
     assert design_key(got, n) == design_key(truth, n)
 
 
