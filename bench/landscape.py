@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
-from optim.memetic import curvature_need, guided_design, prior_design  # noqa: E402
+from optim.moves import curvature_need, guided_design, prior_design  # noqa: E402
 from sim import FiberPattern, SheetSpec, hand_saddle, simulate  # noqa: E402
 from sim.metrics import simulation_error  # noqa: E402
 from sim.targets import load_target  # noqa: E402

@@ -367,7 +367,7 @@ class MaskDesigner:
     def designs(self, target, count: int, seed: int) -> np.ndarray:
         """int64 (count, 2, k, 4): the decodes at THRESHOLDS first (the first is the designer's one-shot
         design), then noisy decodes (seeded) of the maps for the rest."""
-        from .memetic import inert_fiber
+        from .moves import inert_fiber
 
         if count < 1:
             return np.zeros((0, 2, self.k, 4), np.int64)

@@ -9,7 +9,8 @@ import torch
 from optim.evaluate import genome_to_pattern
 from optim.imitation import canonical, symmetries
 from optim.masks import Features, MaskConfig, decode, fields, line_catalog, load_masks, scales, train_masks
-from optim.memetic import design_key, inert_fiber
+from optim.memetic import design_key
+from optim.moves import inert_fiber
 from optim.policy import one_torch_thread
 from sim import SheetSpec, simulate
 from sim.fibers import fiber_mask

@@ -4,27 +4,20 @@ import numpy as np
 import pytest
 
 from optim.evaluate import Evaluator, curvature_errors, genome_to_pattern
-from optim.memetic import (
+from optim.memetic import Memetic, MemeticConfig, design_key, distinct
+from optim.moves import MOVES, apply_move, curvature_need, extend_to_rim, neighbours
+from optim.surrogate import ShapeModel, bond_features, fiber_features
+from optim.swaps import (
     COMBINE_DEPTH,
-    MOVES,
     SWAP_DEPTH,
     SWAP_GREEDY,
     Changes,
-    Memetic,
-    MemeticConfig,
-    apply_move,
     combined_children,
-    curvature_need,
-    design_key,
     designed,
-    distinct,
-    extend_to_rim,
     fiber_effects,
-    neighbours,
     swap_catalog,
     swap_children,
 )
-from optim.surrogate import ShapeModel, bond_features, fiber_features
 from sim import SheetSpec, simulate
 from sim.fibers import FiberPattern, fiber_mask
 from sim.metrics import simulation_error

@@ -1,0 +1,277 @@
+"""The memetic search's moves: ways to change one design into another that use the problem's structure.
+
+On this voxel sheet only a face-connected chain of fiber voxels carries tension, so an axis-aligned fiber is
+one continuous strain limiter while a stepped one is several short pieces joined through soft voxels. Hence,
+beside the paper's endpoint redraw, there are moves that snap a fiber onto a row or a column, extend it to
+the rim, lay a fresh row or column fiber, nudge one endpoint or the whole fiber by a voxel or two, drop a
+fiber off the disc, move it to the other face, and recombine two designs fiber by fiber. Three more are
+steered by a curvature guide (``curvature_need``): a top fiber curls the sheet up along itself and a bottom
+fiber down, so the principal curvatures the target still lacks say where a fiber is missing, on which face
+and along which direction, or which fiber works against it. Also here: the priors fresh designs are drawn
+from, and every one-voxel neighbour of a design.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.fibers import fiber_mask
+from sim.grid import disc_mask
+
+from .evaluate import second_derivatives
+
+MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop", "face", "cross", "add", "add_axis",
+         "remove")
+# Moves that pick their own fiber from the guide; the others change a fiber drawn by the guide's weights.
+GUIDED = ("add", "add_axis", "remove")
+
+
+def inert_fiber(n: int) -> np.ndarray:
+    """A fiber on no voxel of the disc (the grid's corner point), or None on grids whose corners are inside."""
+    return np.zeros(4, np.int64) if not fiber_mask((0, 0, 0, 0), n).any() else None
+
+
+def axis_fiber(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A row or column fiber: at a uniform row, across the whole grid or between two uniform points."""
+    line = int(rng.integers(0, n))
+    a, b = (0, n - 1) if rng.random() < 0.5 else sorted(rng.integers(0, n, size=2).tolist())
+    return np.array([a, line, b, line] if rng.random() < 0.5 else [line, a, line, b], np.int64)
+
+
+def prior_design(rng: np.random.Generator, k: int, n: int) -> np.ndarray:
+    """A fresh design: each fiber a row/column fiber, a uniform one (the paper's), or off the disc."""
+    inert = inert_fiber(n)
+    genome = np.zeros((2, k, 4), np.int64)
+    for face in range(2):
+        for f in range(k):
+            u = rng.random()
+            if u < 0.45:
+                genome[face, f] = axis_fiber(rng, n)
+            elif u < 0.85 or inert is None:
+                genome[face, f] = rng.integers(0, n, size=4)
+            else:
+                genome[face, f] = inert
+    return genome
+
+
+def extend_to_rim(fiber: np.ndarray, n: int) -> np.ndarray:
+    """The fiber's line carried to the grid's edges in both directions (a chord of the disc)."""
+    x0, y0, x1, y1 = (float(v) for v in fiber)
+    dx, dy = x1 - x0, y1 - y0
+    if dx == 0 and dy == 0:
+        return fiber.copy()
+    ts = []
+    for p, d in ((x0, dx), (y0, dy)):
+        if d != 0:
+            ts += [(0 - p) / d, (n - 1 - p) / d]
+    ts.sort()
+    # The segment of the line inside the square is between the middle two crossings.
+    lo, hi = ts[len(ts) // 2 - 1], ts[len(ts) // 2]
+    ends = [x0 + lo * dx, y0 + lo * dy, x0 + hi * dx, y0 + hi * dy]
+    return np.clip(np.rint(ends), 0, n - 1).astype(np.int64)
+
+
+@dataclass
+class Guide:
+    """Where and how a sheet's shape misses the target, read from the curvature the target still needs.
+
+    A top fiber along a direction curls the sheet up along it (the top face cannot stretch there), a bottom
+    fiber curls it down. Hess(target) - Hess(sheet) has two principal values at each voxel; ``lam``
+    (2, n, n), 1/m, holds them (the larger first) and ``theta`` (2, n, n) their directions (rad from the x
+    axis). A positive one asks for a top fiber along its direction, a negative one for a bottom fiber.
+    ``weight`` (2, n, n), lam squared inside the disc and summing to 1, says where the need is greatest.
+    """
+
+    weight: np.ndarray
+    lam: np.ndarray
+    theta: np.ndarray
+    hessian: np.ndarray  # (3, n, n): hxx, hyy, hxy, 1/m
+
+    def bend(self, i: int, j: int, u: np.ndarray) -> float:
+        """The needed curvature along the unit direction u at voxel (i, j), 1/m."""
+        hxx, hyy, hxy = self.hessian[:, i, j]
+        return float(u[0] ** 2 * hxx + u[1] ** 2 * hyy + 2 * u[0] * u[1] * hxy)
+
+    def draw(self, rng: np.random.Generator) -> tuple[int, int, int]:
+        """(which of the two principal values, i, j), drawn by weight."""
+        n = self.weight.shape[1]
+        e, cell = divmod(int(rng.choice(self.weight.size, p=self.weight.ravel())), n * n)
+        return e, *divmod(cell, n)
+
+
+def curvature_need(target: np.ndarray, top: np.ndarray | None, voxel_m: float) -> Guide:
+    """The guide for a sheet whose top heights are ``top`` (n, n), or for the flat sheet when None."""
+    n = target.shape[0]
+    disc = disc_mask(n)
+    residual = np.nan_to_num(np.where(disc, target - (0.0 if top is None else top), 0.0))
+    hxx, hyy, hxy = second_derivatives(residual, disc, 1.0) / voxel_m ** 2
+    mean, half = (hxx + hyy) / 2, np.sqrt(((hxx - hyy) / 2) ** 2 + hxy ** 2)
+    lam = np.stack([mean + half, mean - half])
+    major = 0.5 * np.arctan2(2 * hxy, hxx - hyy)
+    theta = np.stack([major, major + np.pi / 2])
+    weight = np.where(disc, lam ** 2, 0.0)
+    total = weight.sum()
+    weight = weight / total if total > 0 else np.broadcast_to(disc, weight.shape) / (2 * disc.sum())
+    return Guide(weight, lam, theta, np.stack([hxx, hyy, hxy]))
+
+
+def trace(guide: Guide, i: int, j: int, u: np.ndarray, n: int) -> np.ndarray:
+    """Endpoints of the run through (i, j) along u over which the need along u keeps its sign and at least
+    a quarter of its size: the stretch of sheet that asks for this fiber."""
+    need = guide.bend(i, j, u)
+    disc = disc_mask(n)
+    ends = []
+    for sign in (-1, 1):
+        p = np.array([i, j], float)
+        while True:
+            q = p + sign * u
+            a, b = int(round(q[0])), int(round(q[1]))
+            if not (0 <= a < n and 0 <= b < n and disc[a, b]):
+                break
+            here = guide.bend(a, b, u)
+            if here * need <= 0 or abs(here) < 0.25 * abs(need):
+                break
+            p = q
+        ends.append(p)
+    return np.clip(np.rint(np.concatenate(ends)), 0, n - 1).astype(np.int64)
+
+
+def guided_fiber(rng: np.random.Generator, guide: Guide, n: int, snap: bool) -> tuple[int, np.ndarray]:
+    """(face, fiber): a fiber through a voxel drawn by the guide, along the direction it asks for (snapped to
+    the nearer axis if ``snap``: a straight fiber bends the sheet several times as much as a stepped one),
+    on the face it asks for (0 top, 1 bottom)."""
+    e, i, j = guide.draw(rng)
+    theta = float(guide.theta[e, i, j])
+    if snap:
+        theta = 0.0 if abs(np.cos(theta)) >= abs(np.sin(theta)) else np.pi / 2
+    u = np.array([np.cos(theta), np.sin(theta)])
+    move = rng.random()
+    if move < 0.5:
+        fiber = trace(guide, i, j, u, n)
+    else:
+        step = rng.uniform(1.5, n / 2) * u
+        ends = np.concatenate([np.array([i, j]) - step, np.array([i, j]) + step])
+        fiber = np.clip(np.rint(ends), 0, n - 1).astype(np.int64)
+    if move > 0.8:
+        fiber = extend_to_rim(fiber, n)
+    return (0 if guide.lam[e, i, j] > 0 else 1), fiber
+
+
+def guided_design(rng: np.random.Generator, guide: Guide, k: int, n: int) -> np.ndarray:
+    """A fresh design of guided fibers (from the flat sheet's guide: the target's own curvature)."""
+    genome = np.zeros((2, k, 4), np.int64)
+    inert = inert_fiber(n)
+    filled = [0, 0]
+    for _ in range(8 * k):
+        face, fiber = guided_fiber(rng, guide, n, snap=rng.random() < 0.5)
+        if filled[face] < k:
+            genome[face, filled[face]] = fiber
+            filled[face] += 1
+        if min(filled) == k:
+            break
+    for face in range(2):  # a face the target never asks for keeps its spare slots off the disc
+        for f in range(filled[face], k):
+            genome[face, f] = inert if inert is not None else rng.integers(0, n, size=4)
+    return genome
+
+
+def pick_fiber(rng: np.random.Generator, genome: np.ndarray, guide: Guide | None, n: int) -> tuple[int, int]:
+    """(face, slot) of the fiber to change: where the guide sees the most need, or uniform without one."""
+    k = genome.shape[1]
+    if guide is None:
+        return int(rng.integers(0, 2)), int(rng.integers(0, k))
+    weight = guide.weight.sum(axis=0)
+    need = np.array([[weight[fiber_mask(f, n)].sum() for f in genome[face]] for face in range(2)]).ravel()
+    p = need + 0.25 / (2 * k)  # every fiber stays possible, an inert one included
+    slot = int(rng.choice(2 * k, p=p / p.sum()))
+    return divmod(slot, k)
+
+
+def apply_move(move: str, rng: np.random.Generator, genome: np.ndarray, n: int, mate: np.ndarray,
+               guide: Guide | None = None) -> np.ndarray:
+    """A copy of ``genome`` (2, k, 4) changed by one move; ``mate`` is a second pool design for 'cross';
+    ``guide`` (the parent's, or None) steers which fiber changes and where the guided moves put one."""
+    child = genome.copy()
+    k = genome.shape[1]
+    if move in GUIDED and guide is None:
+        move = "axis"
+    if move in ("add", "add_axis"):  # the fiber the curvature asks for, in place of the face's least needed one
+        face, fiber = guided_fiber(rng, guide, n, snap=move == "add_axis")
+        weight = guide.weight.sum(axis=0)
+        need = [weight[fiber_mask(f, n)].sum() + 1e-3 * rng.random() for f in child[face]]
+        child[face, int(np.argmin(need))] = fiber
+        return child
+    if move == "remove":  # drop the fiber that works against the need where it lies
+        e, i, j = guide.draw(rng)
+        face = 1 if guide.lam[e, i, j] > 0 else 0
+        near = np.zeros((n, n), bool)
+        near[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2] = True
+        hits = [f for f in range(k) if (fiber_mask(child[face, f], n) & near).any()]
+        inert = inert_fiber(n)
+        if hits and inert is not None:
+            child[face, hits[int(rng.integers(0, len(hits)))]] = inert
+        return child
+    face, f = pick_fiber(rng, genome, guide, n)
+    fiber = child[face, f]
+    if move == "nudge":  # one endpoint by up to two voxels
+        end = 2 * int(rng.integers(0, 2))
+        step = rng.integers(-2, 3, size=2)
+        while not step.any():
+            step = rng.integers(-2, 3, size=2)
+        fiber[end:end + 2] = np.clip(fiber[end:end + 2] + step, 0, n - 1)
+    elif move == "shift":  # the whole fiber by one voxel
+        step = rng.integers(-1, 2, size=2)
+        while not step.any():
+            step = rng.integers(-1, 2, size=2)
+        fiber[:] = np.clip(fiber + np.tile(step, 2), 0, n - 1)
+    elif move == "snap":  # onto the row or column nearest its direction
+        x0, y0, x1, y1 = fiber
+        if abs(x1 - x0) >= abs(y1 - y0):
+            fiber[1] = fiber[3] = int(round((y0 + y1) / 2))
+        else:
+            fiber[0] = fiber[2] = int(round((x0 + x1) / 2))
+    elif move == "extend":
+        fiber[:] = extend_to_rim(fiber, n)
+    elif move == "axis":
+        fiber[:] = axis_fiber(rng, n)
+    elif move == "redraw":  # the paper's mutation: one endpoint anywhere on the grid
+        end = 2 * int(rng.integers(0, 2))
+        fiber[end:end + 2] = rng.integers(0, n, size=2)
+    elif move == "uniform":
+        fiber[:] = rng.integers(0, n, size=4)
+    elif move == "drop":
+        inert = inert_fiber(n)
+        fiber[:] = fiber if inert is None else inert
+    elif move == "face":  # to the other face, in place of one of its fibers
+        g = int(rng.integers(0, k))
+        child[1 - face, g], child[face, f] = fiber.copy(), child[1 - face, g].copy()
+    elif move == "cross":  # each fiber slot from either design
+        take = rng.random((2, k)) < 0.5
+        child[take] = mate[take]
+    else:
+        raise ValueError(f"unknown move {move!r}")
+    return child
+
+
+def neighbours(genome: np.ndarray, n: int) -> np.ndarray:
+    """Every one-voxel change of one fiber: each endpoint moved to one of its 8 neighbours, each fiber
+    moved whole by one voxel in 8 directions; (M, 2, k, 4), clipped to the grid."""
+    steps = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if a or b]
+    out = []
+    for face in range(2):
+        for f in range(genome.shape[1]):
+            for offsets in ([a, b, 0, 0] for a, b in steps), ([0, 0, a, b] for a, b in steps), \
+                           ([a, b, a, b] for a, b in steps):
+                for off in offsets:
+                    child = genome.copy()
+                    child[face, f] = np.clip(child[face, f] + off, 0, n - 1)
+                    out.append(child)
+    return np.stack(out)
+
+
+def changed_slot(child: np.ndarray, parent: np.ndarray) -> tuple[int, int] | None:
+    """(face, slot) of the one fiber in which ``child`` differs from ``parent`` (2, k, 4), or None."""
+    differ = np.argwhere(np.any(child != parent, axis=-1))
+    return (int(differ[0, 0]), int(differ[0, 1])) if len(differ) == 1 else None
