@@ -10,7 +10,8 @@ deflections stiffen the sheet, and it is fitted to the sheets a search has simul
 
 Unlike a surrogate learned from the sheets alone (``surrogate.ShapeModel``) it needs two numbers, not
 thousands, so it ranks candidates well from a search's first generation on. It ignores what the linear
-theory leaves out: stretching (two crossed fibers), the shear lag at a fiber's ends and the rim.
+theory leaves out: stretching (two crossed fibers) and the rim. The shear lag that makes a short straight run
+of a fiber weak is in the features already (``surrogate.run_weights``).
 """
 
 from __future__ import annotations

@@ -2,7 +2,10 @@
 candidates before any is simulated.
 
 Only face-connected chains of fiber voxels carry tension, so the features of a design are the bonds its
-fibers stiffen: pairs of face-adjacent fiber voxels along x and along y, on each face. They are blurred by a
+fibers stiffen: pairs of face-adjacent fiber voxels along x and along y, on each face. A bond counts by the
+length of the straight run it is part of: a short run of a stepped fiber passes its tension on to the soft
+sheet over a shear-lag length and limits the strain far less than a run as long as that (``run_weights``).
+They are blurred by a
 voxel (a fiber moved by one voxel acts almost alike) and pooled to at most 25 x 25 cells. Kernel ridge
 regression maps them to the top's heights on the disc; the ridge is picked by leave-one-out error. A
 child's shape is predicted as its parent's simulated shape plus the model's difference between the two,
@@ -18,6 +21,10 @@ from sim.fibers import fiber_mask
 from sim.grid import disc_mask
 
 CELLS = 25  # pooled features per side, at most
+# A run of L bonds weighs 1 - exp(-L / RUN_LENGTH) per bond (0: every bond weighs 1). Fitted by the plate's
+# R^2 on new random designs (2.8 mm voxels): best at 3-5 bonds on the 15-, 25- and 50-voxel sheets alike,
+# the sheet's shear-lag length, about 11 mm (``bench/surrogate_quality.py``; NOTES, "Stepped fibers").
+RUN_LENGTH = 4.0
 RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0)  # times the kernel's mean diagonal
 LOO_OUTPUTS = 256  # heights the leave-one-out choice of ridge looks at
 
@@ -39,12 +46,35 @@ def fiber_features(fibers: np.ndarray, n: int) -> np.ndarray:
     return pooled_bonds(masks)
 
 
+def run_weights(bonds: np.ndarray, axis: int, scale: float) -> np.ndarray:
+    """float32, the shape of ``bonds`` (bool): each bond's weight 1 - exp(-L / scale), where L is the number
+    of bonds in the unbroken run along ``axis`` that it belongs to (0 where there is no bond)."""
+    x = np.moveaxis(bonds, axis, -1)
+    ahead = np.zeros(x.shape, np.int32)  # bonds in the run up to and including this one
+    behind = np.zeros(x.shape, np.int32)  # from this one on
+    run = np.zeros(x.shape[:-1], np.int32)
+    for i in range(x.shape[-1]):
+        run = (run + 1) * x[..., i]
+        ahead[..., i] = run
+    run[:] = 0
+    for i in range(x.shape[-1] - 1, -1, -1):
+        run = (run + 1) * x[..., i]
+        behind[..., i] = run
+    length = ahead + behind - 1
+    weight = np.where(x, 1 - np.exp(-length / scale), 0).astype(np.float32)
+    return np.moveaxis(weight, -1, axis)
+
+
 def pooled_bonds(masks: np.ndarray) -> np.ndarray:
-    """float32 (M, F * 2 * c * c): the bonds of fiber masks (M, F, n, n) bool, blurred and pooled to c cells."""
+    """float32 (M, F * 2 * c * c): the bonds of fiber masks (M, F, n, n) bool, weighted by their runs'
+    lengths, blurred and pooled to c cells."""
     count, faces, n = masks.shape[0], masks.shape[1], masks.shape[-1]
     bonds = np.zeros((count, faces, 2, n, n), np.float32)
-    bonds[:, :, 0, :-1, :] = masks[:, :, :-1, :] & masks[:, :, 1:, :]
-    bonds[:, :, 1, :, :-1] = masks[:, :, :, :-1] & masks[:, :, :, 1:]
+    along0, along1 = masks[:, :, :-1, :] & masks[:, :, 1:, :], masks[:, :, :, :-1] & masks[:, :, :, 1:]
+    if RUN_LENGTH > 0:
+        along0, along1 = run_weights(along0, 2, RUN_LENGTH), run_weights(along1, 3, RUN_LENGTH)
+    bonds[:, :, 0, :-1, :] = along0
+    bonds[:, :, 1, :, :-1] = along1
     bonds = gaussian_filter(bonds, sigma=(0, 0, 0, 1.0, 1.0), mode="constant")
     f = -(-n // CELLS)
     pad = (-n) % f

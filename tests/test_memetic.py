@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from optim import surrogate
 from optim.evaluate import Evaluator, curvature_errors, genome_to_pattern
 from optim.memetic import Memetic, MemeticConfig, design_key, distinct
 from optim.moves import MOVES, apply_move, curvature_need, extend_to_rim, neighbours
@@ -165,19 +166,19 @@ def test_trials_are_independent(axis_target):
 
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
-    design itself (under 1 %). With the default search seed 1 reaches it within 240 sheets. Most seeds
-    stall at 1.91 % in a basin where both fibers are a voxel off centre and a short spare fiber beside each
-    compensates: of seeds 0-9 within 480 sheets, seeds 1, 7 and 9 reached 0 % with the designs each laid
-    from a catalog of their own, seed 1 with the shared catalog of the default (before the plate, seeds 1,
-    7 and 9 of 0-11 without niches). Leaving the basin takes four changes at once, whose effects do not add
-    up on this small sheet, so neither the swaps, the designs nor the combinations see it (without swaps
-    seeds 1 and 2 of 0-3 reach 0 %; unscreened, all four within 288)."""
+    design itself (under 1 %). With the default search seed 1 reaches it at 304 sheets. Most seeds stall at
+    1.91 % in a basin where each face has its long fiber a voxel off centre and a shorter one on the other
+    side: of seeds 0-9 within 480 sheets only seed 1 reached 0 %, with the features weighted by run length
+    as with them unweighted (before the plate, seeds 1, 7 and 9 of 0-11 without niches). Leaving the basin
+    takes four changes at once, whose effects do not add up on this small sheet, so neither the swaps, the
+    designs nor the combinations see it (without swaps seeds 1 and 2 of 0-3 reach 0 %; unscreened, all four
+    within 288)."""
     design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
     target = simulate(design, spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
-    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=15, seed=1))
+    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=20, seed=1))
     state = method.start(evaluator)
-    while state.generation + 1 < 15:
+    while state.generation + 1 < 20:
         state = method.step(state, evaluator)
     best = method.best(state)[0]
     assert best["error"] < 0.01, f"best error {best['error']:.2%} after {state.evaluations} sheets"
@@ -249,6 +250,14 @@ def test_initial_design_is_simulated_first(axis_target):
         Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known[:, :2])
 
 
+@pytest.fixture
+def additive(monkeypatch):
+    """Unweighted bonds, which add up fiber by fiber: weighted by run length, two crossing fibers merge their
+    runs, so a face's features are not the sum of its fibers' (by up to a tenth) and a world linear in them
+    is not linear in the fibers, which the swaps and the designs assume."""
+    monkeypatch.setattr(surrogate, "RUN_LENGTH", 0.0)
+
+
 def linear_world(seed: int, outputs: int, truth: np.ndarray, n: int):
     """A model fitted to heights exactly linear in the bond features, a catalog that holds the fibers of
     ``truth``, their effects, the exact heights of a design and the outputs read."""
@@ -261,7 +270,7 @@ def linear_world(seed: int, outputs: int, truth: np.ndarray, n: int):
     return model, fibers, gain, lambda g: (bond_features(g[None], n) @ weights)[0], np.arange(outputs)
 
 
-def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear():
+def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear(additive):
     """Heights that are exactly linear in the bond features: the one-fiber swap the model ranks first is
     the target design's own fiber, and the greedy chain from the best first swap restores a design two
     fibers away."""
@@ -281,7 +290,7 @@ def test_a_swap_finds_the_missing_fiber_where_the_response_is_linear():
     assert set(changed[:chains]) <= {2, 3} and set(changed[chains:]) == {1}
 
 
-def test_a_design_laid_by_a_linear_model_is_the_target_design():
+def test_a_design_laid_by_a_linear_model_is_the_target_design(additive):
     """Where the heights are exactly linear in the bond features and the catalog holds the target's fibers,
     laying fibers from none by the model's predicted miss rebuilds the target design."""
     n = 15

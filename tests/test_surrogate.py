@@ -2,7 +2,9 @@
 
 import numpy as np
 
-from optim.surrogate import ShapeModel, bond_features, disc_heights, fiber_features, full_tops
+from optim import surrogate
+from optim.surrogate import RUN_LENGTH, ShapeModel, bond_features, disc_heights, fiber_features, full_tops, run_weights
+from sim.fibers import fiber_mask
 
 
 def test_bond_features_see_connected_fiber_voxels_only():
@@ -18,6 +20,42 @@ def test_bond_features_see_connected_fiber_voxels_only():
     np.testing.assert_allclose(f[3, 1], f[0, 0])  # the same fiber below
     # Pooled to at most 25 cells a side on larger sheets.
     assert bond_features(np.zeros((1, 2, 1, 4), int), 50).shape == (1, 2 * 2 * 25 * 25)
+
+
+def test_a_bond_weighs_by_the_length_of_its_straight_run():
+    """Each bond weighs 1 - exp(-L / RUN_LENGTH), L the bonds in its run: counted here run by run along a
+    scan line, against the vectorised count, on both axes and on a stepped fiber's short runs."""
+    rng = np.random.default_rng(0)
+    bonds = rng.random((3, 9, 11)) < 0.6
+    for axis in (1, 2):
+        want = np.zeros(bonds.shape)
+        lines = np.moveaxis(bonds, axis, -1)
+        out = np.moveaxis(want, axis, -1)  # a view: filled in place
+        for index in np.ndindex(lines.shape[:-1]):
+            line, i = lines[index], 0
+            while i < len(line):
+                end = i
+                while end < len(line) and line[end]:
+                    end += 1
+                out[index][i:end] = 1 - np.exp(-(end - i) / 2.5)
+                i = max(end, i + 1)
+        np.testing.assert_allclose(run_weights(bonds, axis, 2.5), want, rtol=1e-6)
+    # A shallow stepped fiber is short runs: each of its bonds weighs less than a straight row's.
+    n = 25
+    stepped = fiber_mask((0, 4, 24, 14), n)
+    runs = stepped[:-1] & stepped[1:]
+    row = np.zeros((n - 1, n), bool)
+    row[:, 12] = True
+    assert run_weights(runs, 0, RUN_LENGTH)[runs].max() < run_weights(row, 0, RUN_LENGTH)[row].min()
+
+
+def test_unweighted_bonds_when_the_run_length_is_zero(monkeypatch):
+    genome = np.array([[[0, 12, 24, 12]], [[0, 0, 0, 0]]])
+    weighted = bond_features(genome[None], 25)
+    monkeypatch.setattr(surrogate, "RUN_LENGTH", 0.0)
+    plain = bond_features(genome[None], 25)
+    # A rim-to-rim row is one run of 24 bonds: its weight is all but 1, so the two nearly agree.
+    np.testing.assert_allclose(weighted, plain * (1 - np.exp(-24 / RUN_LENGTH)), rtol=1e-5, atol=1e-7)
 
 
 def test_the_model_is_exact_on_a_linear_response_and_picks_its_ridge():
