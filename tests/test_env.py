@@ -202,8 +202,9 @@ def test_fuzz_10000_random_actions():
     assert len(lengths) == 1000 and set(lengths) == {10}
 
 
-def test_sb3_adapter_trains_ppo():
+def test_sb3_adapter_trains_ppo(tmp_path):
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecEnv
 
     from envs.sb3 import SB3VecEnv
@@ -213,6 +214,7 @@ def test_sb3_adapter_trains_ppo():
     obs = venv.reset()
     assert obs["target"].shape == (4, 225)
     model = PPO("MultiInputPolicy", venv, n_steps=20, batch_size=40, n_epochs=1, seed=0)
+    model.set_logger(configure(str(tmp_path), []))  # SB3's own default makes a folder in the system's temp dir
     model.learn(200)
     venv.reset()
     for _ in range(10):
