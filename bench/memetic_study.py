@@ -26,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from optim import surrogate  # noqa: E402
 from optim.evaluate import Evaluator, genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
 from optim.memetic import Memetic, MemeticConfig  # noqa: E402
@@ -54,6 +55,8 @@ def main():
     ap.add_argument("--diameter", type=int, default=50)
     ap.add_argument("--variants", default='{"default": {}}')
     ap.add_argument("--checkpoints", default="240,1200,2400")
+    ap.add_argument("--run-length", type=float, default=None,
+                    help="bonds: the features' run length for every search (surrogate.RUN_LENGTH; 0: unweighted)")
     ap.add_argument("--workers", type=int, default=-1,
                     help="processes for the searches' own work (default: the cores less two; 0 or 1: in-process)")
     args = ap.parse_args()
@@ -84,7 +87,7 @@ def main():
                              "budget": budget, "top": target, "align": None if align else "plane"})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
     workers = min(args.workers if args.workers >= 0 else max(1, (os.cpu_count() or 2) - 2), len(searches))
-    groups = start_groups(searches, workers, spec.diameter_voxels)
+    groups = start_groups(searches, workers, spec.diameter_voxels, args.run_length)
     t0 = time.perf_counter()
     timing = {"sim_s": 0.0}  # the simulator's share of the wall; the rest is the searches' own work
     generation = 0
@@ -152,7 +155,9 @@ def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[d
 class Group:
     """Some of the study's searches, stepped together: propose, then absorb their simulated sheets."""
 
-    def __init__(self, searches: list[dict], n: int):
+    def __init__(self, searches: list[dict], n: int, run_length: float | None = None):
+        if run_length is not None:  # set here, so that a worker process sets it for its own searches too
+            surrogate.RUN_LENGTH = run_length
         spec = SheetSpec(diameter_voxels=n)
         self.n = n
         self.budgets = [s["budget"] for s in searches]
@@ -181,9 +186,9 @@ class Group:
         pass
 
 
-def serve(conn, searches, n):
+def serve(conn, searches, n, run_length):
     """A worker process: owns a Group and answers the main process's calls on conn."""
-    group = Group(searches, n)
+    group = Group(searches, n, run_length)
     while True:
         name, arg = conn.recv()
         if name == "close":
@@ -195,10 +200,10 @@ class Remote:
     """A Group in a worker process, so the searches' host work (the surrogate above all) runs in parallel
     while the main process keeps the GPU."""
 
-    def __init__(self, context, searches, n):
+    def __init__(self, context, searches, n, run_length):
         self.size = len(searches)
         self.conn, theirs = context.Pipe()
-        self.process = context.Process(target=serve, args=(theirs, searches, n), daemon=True)
+        self.process = context.Process(target=serve, args=(theirs, searches, n, run_length), daemon=True)
         self.process.start()
 
     def __len__(self):
@@ -222,10 +227,10 @@ def call_all(groups: list, name: str, args: list | None = None) -> list:
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def start_groups(searches, workers, n) -> list:
+def start_groups(searches, workers, n, run_length=None) -> list:
     """One in-process Group for workers <= 1, else one worker process per share of the searches."""
     if workers <= 1:
-        return [Group(searches, n)]
+        return [Group(searches, n, run_length)]
     context = multiprocessing.get_context("spawn")
     # Contiguous shares keep the rows in the searches' order.
     shares, at = [], 0
@@ -237,7 +242,7 @@ def start_groups(searches, workers, n) -> list:
     threads = {k: os.environ.get(k) for k in BLAS_THREADS}
     os.environ.update({k: "1" for k in BLAS_THREADS})
     try:
-        return [Remote(context, share, n) for share in shares]
+        return [Remote(context, share, n, run_length) for share in shares]
     finally:
         for k, v in threads.items():
             if v is None:
