@@ -1,31 +1,26 @@
 """A memetic search built for the batched simulator: every generation is one large batch of new sheets.
 
-Each trial keeps a small pool of the best distinct designs. A generation draws ``population`` children
-from the pool; each child is its parent changed by one to three moves, the moves picked in proportion to
-how often they have recently improved on a parent (adaptive operator selection). The moves use the
-problem's structure: on this voxel sheet only a face-connected chain of fiber voxels carries tension, so
-an axis-aligned fiber is one continuous strain limiter while a stepped one is several short pieces joined
-through soft voxels. Hence, beside the paper's endpoint redraw, there are moves that snap a fiber onto a
-row or a column, extend it to the rim, lay a fresh row or column fiber, nudge one endpoint or the whole
-fiber by a voxel or two, drop a fiber off the disc, move it to the other face, and recombine two pool
-designs fiber by fiber. Three more are steered by a curvature guide (``curvature_need``): a top fiber curls
-the sheet up along itself and a bottom fiber down, so the principal curvatures the target still lacks say
-where a fiber is missing, on which face and along which direction ('add', 'add_axis'), or which fiber
-works against it ('remove'); the guide also decides which fiber the other moves change. A ``polish``
+Each trial keeps a small pool of the best distinct designs. A generation draws ``population`` children from
+the pool; each child is its parent changed by one to three moves, the moves picked in proportion to how
+often they have recently improved on a parent (adaptive operator selection). The moves (``optim.moves``) use
+the problem's structure: they snap a fiber onto a row or a column, extend it to the rim, nudge or drop it,
+move it to the other face, recombine two pool designs, and three more are steered by the curvature the
+target still lacks (``curvature_need``: where a fiber is missing, on which face and along which direction,
+or which fiber works against it); the guide also decides which fiber the other moves change. A ``polish``
 share of every generation tries the best design's untried one-voxel neighbours. Every simulated child that
 differs from the best in one fiber is kept as the exact change it made to the heights; such changes to
 fibers apart often add up to within about a tenth (fibers side by side interact more), so a ``combine``
-share of each generation is the best design with the sets of two to four kept changes whose summed effect
-is predicted closest to the target (a change that alone makes things worse often completes another, which
-no single move finds). The pool holds one design per niche: a design that shares most of its fiber
-voxels with a better one is left out, so the moves work on several basins at once while the polish and the
-combinations work on the best. The pool, the polish and the moves' successes rank sheets by the geometric mean
-of the height error and a curvature error (``evaluate.curvature_errors``, weight ``curvature``): a design
-that has some of the true fibers right bends the sheet rightly where they lie, which the height error,
-summing every fiber's miss over the whole disc, rewards less; the design reported is the one of least
-height error. When a trial's best has not improved for ``patience`` generations the pool
-restarts from fresh designs (the best so far is kept apart and reported); fresh designs come from three
-priors (the paper's uniform draw, rows and columns, and the guide on the flat sheet).
+share of each generation is the best design with the sets of two to four kept changes whose summed effect is
+predicted closest to the target (a change that alone makes things worse often completes another, which no
+single move finds). The pool holds one design per niche: a design that shares most of its fiber voxels with
+a better one is left out, so the moves work on several basins at once while the polish and the combinations
+work on the best. The pool, the polish and the moves' successes rank sheets by the geometric mean of the
+height error and a curvature error (``evaluate.curvature_errors``, weight ``curvature``): a design that has
+some of the true fibers right bends the sheet rightly where they lie, which the height error, summing every
+fiber's miss over the whole disc, rewards less; the design reported is the one of least height error. When a
+trial's best has not improved for ``patience`` generations the pool restarts from fresh designs (the best so
+far is kept apart and reported); fresh designs come from three priors (the paper's uniform draw, rows and
+columns, and the guide on the flat sheet).
 
 From the second generation a linear surrogate of the settled heights screens the candidates (``screen``
 drawn per sheet simulated), picks the swaps and lays ``designs`` whole designs a generation from no fibers,

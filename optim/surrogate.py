@@ -5,9 +5,8 @@ Only face-connected chains of fiber voxels carry tension, so the features of a d
 fibers stiffen: pairs of face-adjacent fiber voxels along x and along y, on each face. A bond counts by the
 length of the straight run it is part of: a short run of a stepped fiber passes its tension on to the soft
 sheet over a shear-lag length and limits the strain far less than a run as long as that (``run_weights``).
-They are blurred by a
-voxel (a fiber moved by one voxel acts almost alike) and pooled to at most 25 x 25 cells. Kernel ridge
-regression maps them to the top's heights on the disc; the ridge is picked by leave-one-out error. A
+They are blurred by a voxel (a fiber moved by one voxel acts almost alike) and pooled to at most 25 x 25
+cells. Kernel ridge regression maps them to the top's heights on the disc; the ridge is picked by leave-one-out error. A
 child's shape is predicted as its parent's simulated shape plus the model's difference between the two,
 so the model only has to be right about the change, where a linear model is at its best.
 """
