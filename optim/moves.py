@@ -23,7 +23,7 @@ from sim.grid import disc_mask
 from .evaluate import second_derivatives
 
 MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop", "face", "cross", "add", "add_axis",
-         "remove")
+         "remove", "merge")
 # Moves that pick their own fiber from the guide; the others change a fiber drawn by the guide's weights.
 GUIDED = ("add", "add_axis", "remove")
 
@@ -247,12 +247,55 @@ def apply_move(move: str, rng: np.random.Generator, genome: np.ndarray, n: int, 
     elif move == "face":  # to the other face, in place of one of its fibers
         g = int(rng.integers(0, k))
         child[1 - face, g], child[face, f] = fiber.copy(), child[1 - face, g].copy()
+    elif move == "merge":  # on this face, and half the time on the other too: the faces' fibers co-adapt
+        for side in (face, 1 - face) if rng.random() < 0.5 else (face,):
+            merge_nearest(child[side], f if side == face else None, n)
     elif move == "cross":  # each fiber slot from either design
         take = rng.random((2, k)) < 0.5
         child[take] = mate[take]
     else:
         raise ValueError(f"unknown move {move!r}")
     return child
+
+
+def fiber_gap(a: np.ndarray, b: np.ndarray) -> int:
+    """How far apart two fibers' endpoints are, in voxels (L1), with the ends paired the nearer way."""
+    return int(min(np.abs(a - b).sum(), np.abs(a - b[[2, 3, 0, 1]]).sum()))
+
+
+def merge_nearest(fibers: np.ndarray, slot: int | None, n: int):
+    """In place on one face's ``fibers`` (k, 4): the fiber in ``slot`` (or, when None, whichever two lie
+    nearest) and the face's fiber nearest it become one (``merged``) in its slot, the other off the disc."""
+    inert = inert_fiber(n)
+    on = [f for f in range(len(fibers)) if fiber_mask(fibers[f], n).any()]
+    if inert is None or len(on) < 2:
+        return
+    if slot is None:
+        _, a, b = min((fiber_gap(fibers[a], fibers[b]), a, b) for a in on for b in on if a < b)
+    elif slot not in on:
+        return
+    else:
+        a = slot
+        b = min((g for g in on if g != a), key=lambda g: fiber_gap(fibers[a], fibers[g]))
+    fibers[a] = merged(fibers[a], fibers[b], n)
+    fibers[b] = inert
+
+
+def merged(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    """One fiber in place of two: along their length-weighted mean direction, through their length-weighted
+    mean midpoint, spanning both (the line two parallel fibers straddle, as long as the longer reaches)."""
+    if np.abs(a - b).sum() > np.abs(a - b[[2, 3, 0, 1]]).sum():
+        b = b[[2, 3, 0, 1]]  # ends paired the nearer way, so that the directions agree
+    da, db = (a[2:] - a[:2]).astype(float), (b[2:] - b[:2]).astype(float)
+    la, lb = np.hypot(*da) + 1.0, np.hypot(*db) + 1.0  # a one-voxel fiber still counts
+    u = la * da + lb * db
+    if not u.any():
+        u = np.array([1.0, 0.0])
+    u /= np.hypot(*u)
+    centre = (la * (a[:2] + a[2:]) + lb * (b[:2] + b[2:])) / (2 * (la + lb))
+    t = [float(u @ (p - centre)) for p in (a[:2], a[2:], b[:2], b[2:])]
+    ends = np.concatenate([centre + min(t) * u, centre + max(t) * u])
+    return np.clip(np.rint(ends), 0, n - 1).astype(np.int64)
 
 
 def neighbours(genome: np.ndarray, n: int) -> np.ndarray:

@@ -6,7 +6,7 @@ import pytest
 from optim import surrogate
 from optim.evaluate import Evaluator, curvature_errors, genome_to_pattern
 from optim.memetic import Memetic, MemeticConfig, design_key, distinct
-from optim.moves import MOVES, apply_move, curvature_need, extend_to_rim, neighbours
+from optim.moves import MOVES, apply_move, curvature_need, extend_to_rim, merge_nearest, merged, neighbours
 from optim.surrogate import ShapeModel, bond_features, fiber_features
 from optim.swaps import (
     COMBINE_DEPTH,
@@ -77,6 +77,20 @@ def test_extend_reaches_the_grid_edge_along_the_fiber():
     assert extend_to_rim(np.array([5, 7, 10, 7]), 25).tolist() == [0, 7, 24, 7]
     assert extend_to_rim(np.array([3, 3, 5, 5]), 25).tolist() == [0, 0, 24, 24]
     assert extend_to_rim(np.array([6, 6, 6, 6]), 25).tolist() == [6, 6, 6, 6]
+
+
+def test_merge_makes_the_line_two_parallel_fibers_straddle():
+    # A long fiber a voxel below the line and a shorter one two above it, either end first: the full line.
+    assert merged(np.array([3, 9, 12, 9]), np.array([0, 6, 14, 6]), 15).tolist() == [0, 7, 14, 7]
+    assert merged(np.array([12, 9, 3, 9]), np.array([0, 6, 14, 6]), 15).tolist() == [14, 7, 0, 7]
+    assert merged(np.array([0, 0, 10, 10]), np.array([1, 0, 11, 10]), 15).tolist() == [0, 0, 11, 10]
+    # The merge takes the face's nearest fiber into the chosen one's slot and drops the other off the disc.
+    face = np.array([[0, 6, 14, 6], [2, 2, 2, 12], [3, 9, 12, 9]])
+    merge_nearest(face, 0, 15)
+    assert face.tolist() == [[0, 7, 14, 7], [2, 2, 2, 12], [0, 0, 0, 0]]
+    alone = np.array([[0, 6, 14, 6], [0, 0, 0, 0]])
+    merge_nearest(alone, None, 15)  # one fiber on the disc: nothing to merge
+    assert alone.tolist() == [[0, 6, 14, 6], [0, 0, 0, 0]]
 
 
 def test_neighbours_are_every_one_voxel_change_of_one_fiber():
@@ -166,19 +180,17 @@ def test_trials_are_independent(axis_target):
 
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
-    design itself (under 1 %). With the default search seed 1 reaches it at 304 sheets. Most seeds stall at
-    1.91 % in a basin where each face has its long fiber a voxel off centre and a shorter one on the other
-    side: of seeds 0-9 within 480 sheets only seed 1 reached 0 %, with the features weighted by run length
-    as with them unweighted (before the plate, seeds 1, 7 and 9 of 0-11 without niches). Leaving the basin
-    takes four changes at once, whose effects do not add up on this small sheet, so neither the swaps, the
-    designs nor the combinations see it (without swaps seeds 1 and 2 of 0-3 reach 0 %; unscreened, all four
-    within 288)."""
+    design itself (under 1 %). With the default search seed 8 reaches it at 144 sheets. Other seeds settle
+    first at 1.91 %, in a basin where each face has its long fiber a voxel off centre and a shorter one on
+    the other side; leaving it takes both faces' fibers merged at once (the merge move), since either alone
+    gives 5.6 %. Of seeds 0-9 within 480 sheets, 5 reach 0 % (seeds 1, 3, 6, 7, 8); without the merge move
+    only seed 1 did."""
     design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
     target = simulate(design, spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
-    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=20, seed=1))
+    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=15, seed=8))
     state = method.start(evaluator)
-    while state.generation + 1 < 20:
+    while state.generation + 1 < 15:
         state = method.step(state, evaluator)
     best = method.best(state)[0]
     assert best["error"] < 0.01, f"best error {best['error']:.2%} after {state.evaluations} sheets"
