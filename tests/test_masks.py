@@ -80,7 +80,9 @@ def demos():
 
 def test_the_net_learns_the_demonstrated_designs_from_their_shapes(demos):
     tops, genomes = demos
-    config = MaskConfig(epochs=800, batch=2, width=32, validation=0.0, learning_rate=3e-3)
+    # At 3e-3 Adam's loss spiked in the last epochs on one CPU (0.11 at the end after 0.00 at epoch 600);
+    # at 2e-3 seeds 0-3 all end under 2 % of the first epoch's loss there.
+    config = MaskConfig(epochs=800, batch=2, width=32, validation=0.0, learning_rate=2e-3)
     with one_torch_thread():  # tiny convolutions: a second thread only costs
         designer = train_masks(tops, genomes, config, seed=0, progress=False)
     losses = [row["train_loss"] for row in designer.info["epochs"]]
