@@ -258,9 +258,15 @@ def apply_move(move: str, rng: np.random.Generator, genome: np.ndarray, n: int, 
     return child
 
 
+def paired(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Fiber ``b`` with its ends in the order that pairs them nearer to ``a``'s (the same line either way)."""
+    flipped = b[[2, 3, 0, 1]]
+    return flipped if np.abs(a - b).sum() > np.abs(a - flipped).sum() else b
+
+
 def fiber_gap(a: np.ndarray, b: np.ndarray) -> int:
     """How far apart two fibers' endpoints are, in voxels (L1), with the ends paired the nearer way."""
-    return int(min(np.abs(a - b).sum(), np.abs(a - b[[2, 3, 0, 1]]).sum()))
+    return int(np.abs(a - paired(a, b)).sum())
 
 
 def merge_nearest(fibers: np.ndarray, slot: int | None, n: int):
@@ -284,8 +290,7 @@ def merge_nearest(fibers: np.ndarray, slot: int | None, n: int):
 def merged(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
     """One fiber in place of two: along their length-weighted mean direction, through their length-weighted
     mean midpoint, spanning both (the line two parallel fibers straddle, as long as the longer reaches)."""
-    if np.abs(a - b).sum() > np.abs(a - b[[2, 3, 0, 1]]).sum():
-        b = b[[2, 3, 0, 1]]  # ends paired the nearer way, so that the directions agree
+    b = paired(a, b)  # so that the two directions agree
     da, db = (a[2:] - a[:2]).astype(float), (b[2:] - b[:2]).astype(float)
     la, lb = np.hypot(*da) + 1.0, np.hypot(*db) + 1.0  # a one-voxel fiber still counts
     u = la * da + lb * db
