@@ -138,6 +138,24 @@ def ablation(args, spec: SheetSpec, folder: Path) -> dict:
 DEFAULT = "final-box"  # the most episodes per sheet: one simulation an episode
 
 
+def share_time(left: float, rate: float, imitation: int) -> tuple[int, dict, int]:
+    """(demonstrations, time limits of the imitation and the mask net in seconds, RL sheets) that fit ``left``
+    seconds, with ``rate`` the kept configuration's sheets per second in the ablation (simulation and PPO
+    updates, so the demonstrations, simulated alone in large batches, take less). The demonstrations get at
+    most a third of the time; imitation, the mask net and reinforcement learning share the rest 3 : 2 : 5."""
+    demos = max(1, min(imitation, int(left / 3 * rate)))
+    rest = max(0.0, left - demos / rate)
+    limits = {"imitation": max(1.0, 0.3 * rest), "masks": max(1.0, 0.2 * rest)}
+    return demos, limits, max(1, int(0.5 * rest * rate))
+
+
+def phases(card: dict) -> dict:
+    """How far the imitation and the mask net got (epochs, and whether their time limit stopped them)."""
+    return {name: {"epochs": len(card[name]["epochs"]), "time_limited": card[name].get("time_limited", False),
+                   "wall_s": card[name].get("wall_s"), "demonstrations_s": card[name].get("demonstrations_s")}
+            for name in ("imitation", "masks") if card.get(name) and "epochs" in card[name]}
+
+
 def pick(rows: dict) -> tuple[str, str]:
     """The configuration with the lowest validation error, if it beats the default by more than twice the
     standard error of their paired difference over the validation targets; else the default, which sees ten
@@ -353,27 +371,35 @@ def main():
     t0 = time.perf_counter()
     if not (args.out / "main.json").exists():
         config = RLConfig(**parts["ablation"]["rows"][kept]["config"])
-        sheets, note = args.sheets, None
+        sheets, note, limits = args.sheets, None, {}
+        demos = args.imitation
         if args.deadline_s:  # what the kept configuration's ablation run took says how far the time left goes
-            rate = parts["ablation"]["rows"][kept]["sheets"] / parts["ablation"]["rows"][kept]["wall_s"]
-            left = args.deadline_s - (time.perf_counter() - started) - args.held_out_allowance_s
-            # (a fresh run with imitation also simulates its demonstrations and learns from them first: a
-            # third of the time left is kept for that)
-            affordable = (int(max(0.0, left) * rate * 2 / 3) if args.imitation else
-                          parts["ablation"]["rows"][kept]["sheets"] + int(max(0.0, left) * rate))
+            row = parts["ablation"]["rows"][kept]
+            rate = row["sheets"] / row["wall_s"]
+            left = max(0.0, args.deadline_s - (time.perf_counter() - started) - args.held_out_allowance_s)
+            if args.imitation:
+                demos, limits, affordable = share_time(left, rate, args.imitation)
+            else:
+                affordable = row["sheets"] + int(left * rate)
+            cuts = []
+            if demos < args.imitation:
+                cuts.append(f"--imitation {args.imitation} cut to {demos}")
             if affordable < sheets:
-                note = (f"--sheets {args.sheets} cut to {affordable} to leave {args.held_out_allowance_s:.0f} s for "
-                        "the held-out part before the deadline")
+                cuts.append(f"--sheets {args.sheets} cut to {affordable}")
                 sheets = affordable
+            if cuts:
+                note = f"{' and '.join(cuts)} to leave {args.held_out_allowance_s:.0f} s for the held-out part"
                 print(f"warning: {note}", flush=True)
-        imitation = ImitationConfig(sheets=args.imitation, epochs=args.imitation_epochs) if args.imitation else None
+        imitation = (ImitationConfig(sheets=demos, epochs=args.imitation_epochs,
+                                     time_limit_s=limits.get("imitation")) if args.imitation else None)
+        masks = MaskConfig(epochs=args.mask_epochs, time_limit_s=limits.get("masks")) if args.imitation else None
         train(folder, "distribution", budget=sheets, config=config, spec=spec, device=args.device, resume=True,
-              progress=not args.quiet, label=f"{kept} to {sheets}", imitation=imitation,
-              masks=MaskConfig(epochs=args.mask_epochs) if args.imitation else None)
+              progress=not args.quiet, label=f"{kept} to {sheets}", imitation=imitation, masks=masks)
         card = json.loads((folder / "model_seed0.card.json").read_text())
         write(args.out, "main", {"kept": kept, "folder": str(folder), "wall_s": time.perf_counter() - t0,
                                  "sheets": card["sheets_seen"], "evaluations": card["evaluations"],
-                                 "held_out": card["evaluation"]["summary"], "cut": note})
+                                 "held_out": card["evaluation"]["summary"], "cut": note, "time_limits_s": limits,
+                                 "phases": phases(card)})
         curve(folder, args.out / "main_curve.png")
         pack_logs(args.work / "ablation", args.out / "tb.tgz")
     study = {"device_name": info["device_name"], "diameter": args.diameter, "policy": kept}

@@ -18,6 +18,7 @@ a killed run resume exactly; the demonstrations are kept in ``demos_seed{s}.npz`
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -35,7 +36,9 @@ class ImitationConfig:
     epochs: passes over them; batch: demonstrations per gradient step; validation: the share held back to
     measure the loss on; log_std: the Box policy's log standard deviation afterwards, so that reinforcement
     learning explores near the imitated design; min_relief: as ``envs.TargetDistribution``'s; augment: each
-    demonstration seen in a random one of the grid's 8 symmetries at every epoch (else as simulated)."""
+    demonstration seen in a random one of the grid's 8 symmetries at every epoch (else as simulated);
+    time_limit_s: no epoch is started that would end past this many seconds of this call's training, at the
+    rate of the epoch before (None: all epochs; a limit makes how far it gets depend on the machine)."""
 
     sheets: int
     epochs: int = 20
@@ -45,6 +48,7 @@ class ImitationConfig:
     log_std: float = -2.0
     min_relief: float = 0.2
     augment: bool = True
+    time_limit_s: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.sheets, int) or self.sheets < 1:
@@ -56,9 +60,20 @@ class ImitationConfig:
             raise ValueError(f"imitation learning_rate must be positive, got {self.learning_rate!r}")
         if not 0 <= self.validation < 1 or not 0 <= self.min_relief < 1:
             raise ValueError("imitation validation and min_relief must be fractions in [0, 1)")
+        check_time_limit(self.time_limit_s, "imitation")
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def check_time_limit(limit, what: str):
+    if limit is not None and not (isinstance(limit, (int, float)) and limit > 0):
+        raise ValueError(f"{what} time_limit_s must be a positive number of seconds or None, got {limit!r}")
+
+
+def out_of_time(started: float, epoch_s: float, limit: float | None) -> bool:
+    """Whether another epoch as long as the last would end past ``limit`` seconds after ``started``."""
+    return limit is not None and time.perf_counter() - started + epoch_s > limit
 
 
 def demonstrations(count: int, k: int, spec: SheetSpec, relax: RelaxConfig, device: str, seed: int,
@@ -194,8 +209,10 @@ def imitate(model, targets: np.ndarray, genomes: np.ndarray, config: ImitationCo
         msk = th.gather(t_masks[i], 3, cells[:, None, None, :].expand(-1, 2, k, -1))
         return episode_loss(policy, action, tgt, t_moved[s, i], msk, k, n)
 
+    clock = time.perf_counter()
     with tqdm(total=config.epochs, initial=start, desc="imitation (epochs)", disable=not progress) as bar:
         for epoch in range(start, config.epochs):
+            began = time.perf_counter()
             order = rng.permutation(train)
             sym = rng.integers(0, 8 if config.augment else 1, size=len(order))
             policy.set_training_mode(True)
@@ -221,7 +238,10 @@ def imitate(model, targets: np.ndarray, genomes: np.ndarray, config: ImitationCo
                 os.replace(tmp, checkpoint)
             bar.update(1)
             bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{held:.3f}", refresh=False)
+            if epoch + 1 < config.epochs and out_of_time(clock, time.perf_counter() - began, config.time_limit_s):
+                break
     if action == "box":
         with th.no_grad():
             policy.log_std.fill_(config.log_std)
-    return {"epochs": history, "demonstrations": len(targets), "train": len(train), "validation": len(val)}
+    return {"epochs": history, "demonstrations": len(targets), "train": len(train), "validation": len(val),
+            "time_limited": len(history) < config.epochs}

@@ -17,6 +17,7 @@ policy: the file is both the checkpoint a killed training resumes from and the d
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -27,7 +28,7 @@ from sim.fibers import bresenham
 from sim.grid import disc_mask
 from sim.metrics import plane_basis, remove_plane
 
-from .imitation import canonical, symmetries
+from .imitation import canonical, check_time_limit, out_of_time, symmetries
 
 # Input channels: heights, their second derivatives (h_xx, h_yy, h_xy), then the disc and x, y.
 FIELDS = 4
@@ -43,13 +44,14 @@ class MaskConfig:
     """epochs: passes over the demonstrations (0: no mask net); batch: demonstrations per gradient step
     (small: the net sits at the voxels' base rate for its first few hundred steps, so a few thousand
     demonstrations need many steps an epoch); width: channels of every convolution; validation: the share
-    held back to measure the loss on."""
+    held back to measure the loss on; time_limit_s: as ``ImitationConfig``'s (None: all epochs)."""
 
     epochs: int = 30
     batch: int = 32
     learning_rate: float = 1e-3
     width: int = 64
     validation: float = 0.05
+    time_limit_s: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.epochs, int) or self.epochs < 0:
@@ -61,6 +63,7 @@ class MaskConfig:
             raise ValueError(f"mask learning_rate must be positive, got {self.learning_rate!r}")
         if not 0 <= self.validation < 1:
             raise ValueError(f"mask validation must be a fraction in [0, 1), got {self.validation!r}")
+        check_time_limit(self.time_limit_s, "mask")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -220,9 +223,10 @@ def train_masks(tops: np.ndarray, genomes: np.ndarray, config: MaskConfig, *, se
     history, start = [], 0
     if checkpoint is not None and Path(checkpoint).exists():
         saved = th.load(checkpoint, map_location=dev, weights_only=False)
-        # More epochs train on from the checkpoint; anything else must be as it was.
-        same = {key: v for key, v in saved["config"].items() if key != "epochs"} == \
-            {key: v for key, v in config.to_dict().items() if key != "epochs"}
+        # More epochs, or more time, train on from the checkpoint; anything else must be as it was.
+        free = ("epochs", "time_limit_s")
+        same = {key: v for key, v in saved["config"].items() if key not in free} == \
+            {key: v for key, v in config.to_dict().items() if key not in free}
         if saved["n"] != n or saved["k"] != k or saved["demonstrations"] != m or not same:
             raise ValueError(f"{checkpoint}: a mask net for another sheet, fiber count, demonstrations or settings "
                              f"(it has {saved['n']} voxels, {saved['k']} fibers a face, {saved['demonstrations']} "
@@ -239,8 +243,10 @@ def train_masks(tops: np.ndarray, genomes: np.ndarray, config: MaskConfig, *, se
         bce = th.nn.functional.binary_cross_entropy_with_logits(logits, y, reduction="none")
         return (bce * disc).sum() / (disc.sum() * 2 * len(idx))
 
+    clock = time.perf_counter()
     with tqdm(total=config.epochs, initial=start, desc="mask net (epochs)", disable=not progress) as bar:
         for epoch in range(start, config.epochs):
+            began = time.perf_counter()
             net.train()
             perm, total = rng.permutation(fit), 0.0
             sym = rng.integers(0, 8, size=len(perm))
@@ -263,11 +269,14 @@ def train_masks(tops: np.ndarray, genomes: np.ndarray, config: MaskConfig, *, se
                 _save(checkpoint, net, opt, rng, history, epoch + 1, scale, n, k, config, m)
             bar.update(1)
             bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{v:.3f}", refresh=False)
+            if epoch + 1 < config.epochs and out_of_time(clock, time.perf_counter() - began, config.time_limit_s):
+                break
     if checkpoint is not None and not Path(checkpoint).exists():  # 0 epochs: keep the untrained net all the same
         _save(checkpoint, net, opt, rng, history, 0, scale, n, k, config, m)
     return MaskDesigner(net.cpu().eval(), scale, n, k, {"epochs": history, "demonstrations": m,
                                                          "train": len(fit), "validation": len(val),
-                                                         "config": config.to_dict()})
+                                                         "config": config.to_dict(),
+                                                         "time_limited": len(history) < config.epochs})
 
 
 def _save(path, net, opt, rng, history, epoch, scale, n, k, config, m):

@@ -258,8 +258,11 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
             "device": device}
     if resume and (out / "config.json").exists():
         saved = json.loads((out / "config.json").read_text())
-        diff = [k for k in ("algo", "target", "fibers_per_face", "sheet", "scoring", "relax", "imitation", "masks")
+        # A time limit says how far a phase may go on this machine, not what it learns: it may change.
+        timeless = lambda d: d if d is None else {key: v for key, v in d.items() if key != "time_limit_s"}  # noqa: E731
+        diff = [k for k in ("algo", "target", "fibers_per_face", "sheet", "scoring", "relax")
                 if saved.get(k) != meta[k]]
+        diff += [k for k in ("imitation", "masks") if timeless(saved.get(k)) != timeless(meta[k])]
         diff += [f"rl.{k}" for k, v in saved.get("rl", {}).items() if k not in RESUMABLE and meta["rl"].get(k) != v]
         if diff:
             raise ValueError(f"{out}: --resume with different settings ({', '.join(diff)}) than the training was "
@@ -394,11 +397,13 @@ def _imitate(out: Path, seed: int, model, venv, k: int, config: RLConfig, spec: 
     """The policy's start by imitation (``optim.imitation``)."""
     from .imitation import imitate
 
+    t0 = time.perf_counter()
     targets, genomes = _demonstrations(out, seed, k, spec, relax, device, imitation, progress)
+    t1 = time.perf_counter()
     info = imitate(model, targets, genomes, imitation, action=config.action,
                    height_scale_m=venv.venv.envs[0].height_scale_m, seed=seed,
                    checkpoint=out / f"imitation_seed{seed}.pt", writer=writer, progress=progress)
-    return {**info, "sheets": imitation.sheets}
+    return {**info, "sheets": imitation.sheets, "demonstrations_s": t1 - t0, "wall_s": time.perf_counter() - t1}
 
 
 def _train_masks(out: Path, seed: int, k: int, spec: SheetSpec, relax: RelaxConfig, device: str, imitation,
@@ -410,11 +415,12 @@ def _train_masks(out: Path, seed: int, k: int, spec: SheetSpec, relax: RelaxConf
     from .policy import torch_threads
 
     targets, genomes = _demonstrations(out, seed, k, spec, relax, device, imitation, progress)
+    t0 = time.perf_counter()
     # Nothing is simulated while it trains, so it gets every core (1.6 times as fast on two as on one).
     with torch_threads(usable_cores()):
         designer = train_masks(targets, genomes, masks, seed=seed, device=device,
                                checkpoint=out / f"masks_seed{seed}.pt", writer=writer, progress=progress)
-    return {"file": f"masks_seed{seed}.pt", **designer.info}
+    return {"file": f"masks_seed{seed}.pt", **designer.info, "wall_s": time.perf_counter() - t0}
 
 
 def _crossed(sheets: int, step: int, every: int) -> bool:

@@ -103,6 +103,18 @@ def test_imitation_resumes_exactly_from_its_checkpoint(demos, tmp_path):
                    progress=False)
     a, b = whole.policy.state_dict(), again.policy.state_dict()
     assert all(torch.equal(a[key], b[key]) for key in a) and len(info["epochs"]) == 3
+    # A time limit ends the epochs early (here after the first, which alone passes it) and keeps what they
+    # learnt: resumed without it, the run ends where the uncut one did.
+    ckpt.unlink()
+    limited = imitate(small_model(2), targets, genomes,
+                      ImitationConfig(sheets=2, epochs=3, batch=1, validation=0.0, time_limit_s=1e-6),
+                      action="box", height_scale_m=0.025, seed=1, checkpoint=ckpt, progress=False)
+    assert len(limited["epochs"]) == 1 and limited["time_limited"] and not info["time_limited"]
+    resumed = small_model(2)
+    imitate(resumed, targets, genomes, config, action="box", height_scale_m=0.025, seed=1, checkpoint=ckpt,
+            progress=False)
+    c = resumed.policy.state_dict()
+    assert all(torch.equal(a[key], c[key]) for key in a)
 
 
 def test_bad_imitation_settings_are_a_clear_error():
@@ -110,6 +122,8 @@ def test_bad_imitation_settings_are_a_clear_error():
         ImitationConfig(sheets=0)
     with pytest.raises(ValueError, match="imitation epochs"):
         ImitationConfig(sheets=4, epochs=0)
+    with pytest.raises(ValueError, match="imitation time_limit_s must be a positive number"):
+        ImitationConfig(sheets=4, time_limit_s=0)
 
 
 def test_train_imitates_before_reinforcement_learning(tmp_path):

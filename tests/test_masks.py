@@ -112,6 +112,14 @@ def test_the_net_resumes_exactly_from_its_checkpoint(demos, tmp_path):
     with pytest.raises(ValueError, match="another sheet, fiber count, demonstrations or settings"):
         train_masks(tops, genomes, MaskConfig(epochs=4, batch=1, width=16, validation=0.0), seed=1, checkpoint=ckpt,
                     progress=False)
+    # A time limit ends the epochs early and keeps what they learnt: resumed without it, the net is the uncut one.
+    ckpt.unlink()
+    limited = train_masks(tops, genomes, MaskConfig(epochs=3, batch=1, width=8, validation=0.0, time_limit_s=1e-6),
+                          seed=1, checkpoint=ckpt, progress=False)
+    assert len(limited.info["epochs"]) == 1 and limited.info["time_limited"] and not whole.info["time_limited"]
+    resumed = train_masks(tops, genomes, config, seed=1, checkpoint=ckpt, progress=False)
+    c = resumed.net.state_dict()
+    assert all(torch.equal(a[key], c[key]) for key in a)
 
 
 def test_bad_mask_settings_and_targets_are_a_clear_error(demos):
@@ -119,6 +127,8 @@ def test_bad_mask_settings_and_targets_are_a_clear_error(demos):
         MaskConfig(epochs=-1)
     with pytest.raises(ValueError, match="mask width"):
         MaskConfig(width=0)
+    with pytest.raises(ValueError, match="mask time_limit_s must be a positive number"):
+        MaskConfig(time_limit_s=-5)
     tops, genomes = demos
     designer = train_masks(tops, genomes, MaskConfig(epochs=0, width=8), seed=0, progress=False)
     with pytest.raises(ValueError, match="15x15 targets"):
