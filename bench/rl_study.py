@@ -170,12 +170,12 @@ def pick(rows: dict) -> tuple[str, str]:
     return DEFAULT, f"{best} was lower by {diff.mean():.2%}, within 2 standard errors ({2 * se:.2%}): kept {DEFAULT}"
 
 
-def pack_logs(folder: Path, path: Path):
-    """Every training run's TensorBoard logs, model cards, configs and histories in one archive."""
+def pack_logs(runs: list[Path], path: Path):
+    """These training runs' TensorBoard logs, model cards, configs and histories in one archive."""
     import tarfile
 
     with tarfile.open(path, "w:gz") as tar:
-        for run in sorted(p for p in folder.iterdir() if p.is_dir()):
+        for run in runs:
             for item in [run / "tb", *run.glob("*.card.json"), run / "config.json", run / "history.json"]:
                 if item.exists():
                     tar.add(item, arcname=f"{run.name}/{item.name}")
@@ -401,7 +401,9 @@ def main():
                                  "held_out": card["evaluation"]["summary"], "cut": note, "time_limits_s": limits,
                                  "phases": phases(card)})
         curve(folder, args.out / "main_curve.png")
-        pack_logs(args.work / "ablation", args.out / "tb.tgz")
+        ablated = args.work / "ablation"  # absent when ablation.json came from an earlier run
+        runs = sorted(p for p in ablated.iterdir() if p.is_dir()) if ablated.exists() else []
+        pack_logs(runs + ([folder] if folder not in runs else []), args.out / "tb.tgz")
     study = {"device_name": info["device_name"], "diameter": args.diameter, "policy": kept}
     held_out_part(args, spec, folder / "model_seed0.zip", args.out, args.work, study, started)
     study["wall_s"] = time.perf_counter() - started
