@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import os
 import sys
 import time
@@ -26,10 +25,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from optim import surrogate  # noqa: E402
-from optim.evaluate import Evaluator, genome_to_pattern  # noqa: E402
+from lockstep import call_all, generation, start_groups  # noqa: E402
+
+from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
-from optim.memetic import Memetic, MemeticConfig  # noqa: E402
+from optim.memetic import MemeticConfig  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
 from sim.targets import load_target  # noqa: E402
 
@@ -90,32 +90,11 @@ def main():
     groups = start_groups(searches, workers, spec.diameter_voxels, args.run_length)
     t0 = time.perf_counter()
     timing = {"sim_s": 0.0}  # the simulator's share of the wall; the rest is the searches' own work
-    generation = 0
-    while True:
-        batches = [kids for got in call_all(groups, "propose") for kids in got]  # None: its budget is spent
-        if all(kids is None for kids in batches):
-            break
-        # Searches may differ in fibers per face, so the batch is built from patterns, not one genome array.
-        patterns = [genome_to_pattern(g) for kids in batches if kids is not None for g in kids]
-        t1 = time.perf_counter()
-        result = simulate(patterns, spec=spec, config=relax, device=args.device)
-        timing["sim_s"] += time.perf_counter() - t1
-        at, parts = 0, []
-        for kids in batches:
-            if kids is None:
-                parts.append(None)
-                continue
-            part = slice(at, at + len(kids))
-            at += len(kids)
-            parts.append((result.top[part], result.converged[part], result.diverged[part]))
-        shares = []
-        for g in groups:
-            shares.append((parts[:len(g)],))
-            parts = parts[len(g):]
-        call_all(groups, "absorb", shares)
-        generation += 1
-        print(f"generation {generation}: {len(patterns)} sheets, {time.perf_counter() - t0:.0f} s", flush=True)
-        if generation % 5 == 0:  # a machine taken back mid-study still leaves the results so far
+    generation_count = 0
+    while (sheets := generation(groups, spec.diameter_voxels, args.device, timing, relax)) is not None:
+        generation_count += 1
+        print(f"generation {generation_count}: {sheets} sheets, {time.perf_counter() - t0:.0f} s", flush=True)
+        if generation_count % 5 == 0:  # a machine taken back mid-study still leaves the results so far
             write(args, variants, searches, groups, checkpoints, time.perf_counter() - t0, timing)
     rows = write(args, variants, searches, groups, checkpoints, time.perf_counter() - t0, timing)
     for g in groups:
@@ -150,105 +129,6 @@ def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[d
          "reachable_seed": args.reachable_seed, "wall_s": wall, "workers": len(groups), **timing, "rows": rows},
         indent=1))
     return rows
-
-
-class Group:
-    """Some of the study's searches, stepped together: propose, then absorb their simulated sheets."""
-
-    def __init__(self, searches: list[dict], n: int, run_length: float | None = None):
-        if run_length is not None:  # set here, so that a worker process sets it for its own searches too
-            surrogate.RUN_LENGTH = run_length
-        spec = SheetSpec(diameter_voxels=n)
-        self.n = n
-        self.budgets = [s["budget"] for s in searches]
-        self.items = [(Memetic(s["config"]), Evaluator(s["top"], spec, align=s["align"])) for s in searches]
-        self.states = [m.start_state(e) for m, e in self.items]
-
-    def __len__(self):
-        return len(self.items)
-
-    def propose(self) -> list:
-        """Each search's next designs, or None once another generation would pass the budget."""
-        return [m.propose(st, e) if st.evaluations + m.new_per_generation <= budget else None
-                for (m, e), st, budget in zip(self.items, self.states, self.budgets)]
-
-    def absorb(self, parts: list):
-        """parts: per search, None or its sheets' (tops, converged, diverged)."""
-        for (m, e), st, part in zip(self.items, self.states, parts):
-            if part is not None:
-                m.absorb(st, e.score(*part), self.n)
-
-    def results(self) -> list:
-        return [(st.history, float(st.best_errors[0]), st.evaluations, st.best_genomes[0].tolist())
-                for st in self.states]
-
-    def close(self):
-        pass
-
-
-def serve(conn, searches, n, run_length):
-    """A worker process: owns a Group and answers the main process's calls on conn."""
-    group = Group(searches, n, run_length)
-    while True:
-        name, arg = conn.recv()
-        if name == "close":
-            return
-        conn.send(getattr(group, name)(*arg))
-
-
-class Remote:
-    """A Group in a worker process, so the searches' host work (the surrogate above all) runs in parallel
-    while the main process keeps the GPU."""
-
-    def __init__(self, context, searches, n, run_length):
-        self.size = len(searches)
-        self.conn, theirs = context.Pipe()
-        self.process = context.Process(target=serve, args=(theirs, searches, n, run_length), daemon=True)
-        self.process.start()
-
-    def __len__(self):
-        return self.size
-
-    def close(self):
-        self.conn.send(("close", ()))
-        self.process.join()
-
-
-def call_all(groups: list, name: str, args: list | None = None) -> list:
-    """Each group's ``name(*args[i])``: every worker is asked before any answer is awaited, so they work at
-    once (an in-process Group works while they do)."""
-    args = args or [()] * len(groups)
-    for g, a in zip(groups, args):
-        if isinstance(g, Remote):
-            g.conn.send((name, a))
-    return [g.conn.recv() if isinstance(g, Remote) else getattr(g, name)(*a) for g, a in zip(groups, args)]
-
-
-BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def start_groups(searches, workers, n, run_length=None) -> list:
-    """One in-process Group for workers <= 1, else one worker process per share of the searches."""
-    if workers <= 1:
-        return [Group(searches, n, run_length)]
-    context = multiprocessing.get_context("spawn")
-    # Contiguous shares keep the rows in the searches' order.
-    shares, at = [], 0
-    for i in range(workers):
-        size = len(searches) // workers + (i < len(searches) % workers)
-        shares.append(searches[at:at + size])
-        at += size
-    # One BLAS thread per worker: the workers already take a core each.
-    threads = {k: os.environ.get(k) for k in BLAS_THREADS}
-    os.environ.update({k: "1" for k in BLAS_THREADS})
-    try:
-        return [Remote(context, share, n, run_length) for share in shares]
-    finally:
-        for k, v in threads.items():
-            if v is None:
-                os.environ.pop(k)
-            else:
-                os.environ[k] = v
 
 
 if __name__ == "__main__":

@@ -4,30 +4,36 @@ against the default optimizer (memetic) run from scratch.
     python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --deadline-s 540   # 5-9 minutes, one H100
     python bench/rl_study.py --smoke --out DIR                                          # tiny, a CPU in minutes
 
-DIR gets at most 8 flat files, each written as soon as its part is done (held_out.json after every target):
-info.json, rank.json, ablation.json, main.json, held_out.json, main_curve.png, tb.tgz (the TensorBoard logs
-and model cards of every training run, packed once training is over) and table.md. The run folders
-(checkpoints, policies, the searches' folders) go to --work (default DIR/work), which may be left behind.
+DIR gets at most 9 flat files, each written as soon as its part is done (held_out.json after every target):
+info.json, rank.json, scratch.json, ablation.json, main.json, held_out.json, main_curve.png, tb.tgz (the
+TensorBoard logs and model cards of every training run, packed once training is over) and table.md. A part
+whose JSON is already in DIR is skipped, so a study can be split over several calls (``--until PART`` ends a
+call after that part). The run folders (checkpoints, policies, the searches' folders) go to --work (default
+DIR/work), which may be left behind; the held-out part needs the policy the main part left there.
 With --deadline-s the kept policy trains on only as far as leaves --held-out-allowance-s (120) before that
-many seconds from the start (at the rate its ablation run had; main.json says if it was cut), the held-out part
-starts no target past it, and the table covers the targets done; the targets are taken one of each family at
-a time, so a cut keeps every family.
+many seconds from the start (at the rate its ablation run had; main.json says if it was cut; with
+--imitation the demonstrations, the imitation and the mask net are cut to fit as well), the held-out part
+starts no target past it, and the table covers the targets done; the targets are taken one of each family
+at a time, so a cut keeps every family.
 
 Parts:
 
 1. ``rank``: the same random designs on the study's sheet (25 voxels) and on the paper's (50), their errors
    against each sheet's saddle and monkey saddle, and the Spearman correlation of the two sheets' errors:
    whether the small sheet ranks designs as the paper's does.
-2. ``ablation``: PPO with the CNN policy for reward final/delta x action box/discrete, ``--ablation-sheets``
+2. ``scratch``: the memetic search from scratch on every held-out target, at ``--refine`` sheets (the
+   refinement's settings, no policy) and at ``--search`` sheets (the default of ``fibersheet evolve``:
+   generations of 48). It does not depend on the policy, so all of its searches run once, in lockstep.
+3. ``ablation``: PPO with the CNN policy for reward final/delta x action box/discrete, ``--ablation-sheets``
    each; every policy's one-shot error on a validation set drawn from the training distribution (never the
    held-out set, which only measures). The best is kept.
-3. ``main``: the kept policy trained on to ``--sheets`` (the same run resumed with the larger budget), its
-   held-out error every ``--eval-every`` sheets; TensorBoard in DIR/ablation/<kept>/tb, episode error and
-   held-out error against sheets simulated also drawn to DIR/main_curve.png.
-4. ``held_out``: on every held-out target, the one-shot policy (error; time per design with its simulation,
-   one target alone), the policy plus ``--refine`` sheets of the memetic search, and the memetic search
-   from scratch at ``--refine`` sheets (the same settings, no policy) and at ``--search`` sheets (the
-   default of ``fibersheet evolve``: generations of 48).
+4. ``main``: the kept policy trained on to ``--sheets`` (the same run resumed with the larger budget; with
+   ``--imitation``, a fresh run that first imitates demonstrations), its held-out error every ``--eval-every``
+   sheets; TensorBoard in the run's tb/, episode error and held-out error against sheets simulated also
+   drawn to DIR/main_curve.png.
+5. ``held_out``: on every held-out target, the one-shot policy (error; time per design with its simulation,
+   one target alone) and the policy plus ``--refine`` sheets of the memetic search, beside the ``scratch``
+   part's searches.
 
 The last lines printed are the table.
 """
@@ -36,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -44,6 +51,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from lockstep import call_all, generation, start_groups  # noqa: E402
 
 from envs.held_out import held_out_set  # noqa: E402
 from envs.targets import TargetDistribution, random_designs  # noqa: E402
@@ -57,16 +66,16 @@ from optim.amortized import (  # noqa: E402
 )
 from optim.imitation import ImitationConfig  # noqa: E402
 from optim.masks import MaskConfig  # noqa: E402
-from optim.memetic import Memetic, MemeticConfig  # noqa: E402
+from optim.memetic import MemeticConfig  # noqa: E402
 from optim.policy import load_policy  # noqa: E402
 from optim.rl import RLConfig, train  # noqa: E402
-from optim.run import evolve  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
 from sim.fibers import FiberPattern  # noqa: E402
 from sim.metrics import simulation_error  # noqa: E402
-from sim.targets import monkey_saddle, saddle  # noqa: E402
+from sim.targets import alignment_for, load_target, monkey_saddle, saddle  # noqa: E402
 
 K = 5  # fibers per face, as the distribution's designs have
+PARTS = ("rank", "scratch", "ablation", "main", "held_out")
 
 
 def device_name(device: str) -> str:
@@ -204,17 +213,62 @@ def curve(folder: Path, path: Path):
     plt.close(fig)
 
 
-def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, study: dict, started: float):
-    model, meta = load_policy(policy)
+def held_out_targets(args, spec: SheetSpec, work: Path) -> tuple[list, list[str]]:
+    """The held-out set, one of each family at a time (saddle-0, monkey_saddle-0, ..., saddle-1, ...: a cut
+    keeps every family), and each target saved as a .npy, as a user gives one."""
     targets = held_out_set(spec, per_family=args.per_family, fibers_per_face=K, device=args.device)
-    # One of each family at a time (saddle-0, monkey_saddle-0, ..., saddle-1, ...): a cut keeps every family.
     targets = sorted(targets, key=lambda t: int(t.name.rsplit("-", 1)[1]))
-    folder = work / "held_out"
-    (folder / "targets").mkdir(parents=True, exist_ok=True)
+    (work / "held_out" / "targets").mkdir(parents=True, exist_ok=True)
     paths = []
     for t in targets:
-        paths.append(str(folder / "targets" / f"{t.name}.npy"))
+        paths.append(str(work / "held_out" / "targets" / f"{t.name}.npy"))
         np.save(paths[-1], t.heights)
+    return targets, paths
+
+
+def scratch_part(args, spec: SheetSpec, work: Path) -> dict:
+    """The memetic search from scratch on every held-out target: at ``--search`` sheets (the default of
+    ``fibersheet evolve``: generations of 48) and at ``--refine`` sheets (the refinement's settings, without
+    the policy). It does not depend on the policy, so it runs once, every search in lockstep (one simulated
+    batch a generation; ``lockstep.py``), each scored as ``evolve`` scores a .npy target."""
+    relax = RelaxConfig()
+    targets, paths = held_out_targets(args, spec, work)
+    searches = []
+    for t, path in zip(targets, paths):
+        top = load_target(path, spec, relax, args.device)
+        for label, budget, pop in (("scratch_short", args.refine, refine_population(args.refine)),
+                                   ("scratch", args.search, 48)):
+            config = MemeticConfig(fibers_per_face=K, population=pop, generations=10**6, trials=1, seed=0)
+            searches.append({"target": t.name, "label": label, "budget": budget, "top": top,
+                             "align": alignment_for(path), "config": config})
+    workers = min(args.workers if args.workers >= 0 else max(1, (os.cpu_count() or 2) - 2), len(searches))
+    groups = start_groups(searches, workers, spec.diameter_voxels)
+    t0, timing, generations = time.perf_counter(), {"sim_s": 0.0}, 0
+    while generation(groups, spec.diameter_voxels, args.device, timing, relax) is not None:
+        generations += 1
+    results = [r for got in call_all(groups, "results") for r in got]
+    for g in groups:
+        g.close()
+    rows = {}
+    for search, (history, best, evaluations, _) in zip(searches, results):
+        row, label = rows.setdefault(search["target"], {}), search["label"]
+        row.update({label: best, f"{label}_sheets": evaluations})
+        if label == "scratch":  # the default search stopped at about --refine sheets: its first generations
+            early = [r for r in history if r["evaluations"] <= args.refine]
+            row["scratch_prefix"] = min(r["best_error"] for r in early) if early else None
+            row["scratch_prefix_sheets"] = max(r["evaluations"] for r in early) if early else 0
+    wall = time.perf_counter() - t0
+    print(f"scratch: {len(searches)} searches in lockstep, {generations} generations, {wall:.0f} s "
+          f"(simulator {timing['sim_s']:.0f} s)", flush=True)
+    return {"rows": rows, "wall_s": wall, "sim_s": timing["sim_s"], "workers": len(groups),
+            "searches": len(searches), "search": args.search, "refine": args.refine}
+
+
+def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, study: dict, started: float,
+                  scratch: dict):
+    model, meta = load_policy(policy)
+    targets, paths = held_out_targets(args, spec, work)
+    folder = work / "held_out"
     t0 = time.perf_counter()
     shot = one_shot(model, meta, [t.heights for t in targets], device=args.device)
     batch_s = time.perf_counter() - t0
@@ -250,21 +304,7 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
                        nearest=None if near is None else near[i][0], masks=None if decodes is None else decodes[i])
         entry.update(refined=found["best_error"], refined_s=time.perf_counter() - t1,
                      policy_in_search=found["policy_error"])
-        for label, budget, pop in (("scratch_short", args.refine, population), ("scratch", args.search, 48)):
-            # scratch_short: the refinement's own settings without the policy; scratch: evolve's default
-            t1 = time.perf_counter()
-            method = Memetic(MemeticConfig(fibers_per_face=K, population=pop, generations=-(-budget // pop),
-                                           trials=1, seed=0))
-            run = folder / label / t.name
-            found = evolve(run, path, method, spec, device=args.device, resume=run.exists(), progress=False,
-                           budget=budget)
-            entry.update({label: found["best_error"], f"{label}_s": time.perf_counter() - t1,
-                          f"{label}_sheets": found["evaluations"]})
-            if label == "scratch":  # the default search stopped at about --refine sheets: its first generations
-                history = json.loads((run / "history.json").read_text())
-                early = [r for r in history if r["evaluations"] <= args.refine]
-                entry["scratch_prefix"] = min(r["best_error"] for r in early) if early else None
-                entry["scratch_prefix_sheets"] = max(r["evaluations"] for r in early) if early else 0
+        entry.update(scratch["rows"][t.name])
         study["rows"].append(entry)
         write(out, "held_out", study)
         print(f"{t.name}: one-shot {entry['one_shot']:.2%}, +{args.refine} {entry['refined']:.2%}, memetic "
@@ -296,11 +336,11 @@ def table(study: dict, args) -> str:
               if "library_s" in study else []),
             (f"policy + {args.refine} sheets of memetic", "refined", args.refine, f"{stat('refined_s'):.1f} s"),
             (f"memetic from scratch, {args.refine} sheets (the refinement's settings)", "scratch_short", args.refine,
-             f"{stat('scratch_short_s'):.1f} s"),
+             "in lockstep"),
             *([(f"memetic from scratch, its first {prefix} sheets (evolve's settings)", "scratch_prefix", prefix,
                 "-")] if prefix else []),
             (f"memetic from scratch, {args.search} sheets (evolve's settings)", "scratch", args.search,
-             f"{stat('scratch_s'):.1f} s")):
+             f"{study['scratch_s']:.1f} s a target, both searches of all targets in lockstep")):
         lines.append(f"| {label} | {sheets} | {stat(key):.2%} | {stat(key, how=np.median):.2%} | "
                      f"{stat(key, unseen):.2%} | {seconds} |")
     ratio = stat("one_shot") / stat("scratch")
@@ -338,6 +378,10 @@ def main():
                     help="train the kept configuration afresh, first imitating this many simulated random designs")
     ap.add_argument("--imitation-epochs", type=int, default=20)
     ap.add_argument("--mask-epochs", type=int, default=30, help="with --imitation: the mask net's (0: none)")
+    ap.add_argument("--workers", type=int, default=-1,
+                    help="processes for the from-scratch searches' host work (default: the cores less two)")
+    ap.add_argument("--until", choices=PARTS, default=PARTS[-1],
+                    help="stop after this part (each part's JSON in --out is kept, and a later run skips it)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--smoke", action="store_true", help="everything tiny: 15- against 25-voxel sheets, tens of sheets")
     args = ap.parse_args()
@@ -360,12 +404,21 @@ def main():
     if not (args.out / "rank.json").exists():
         write(args.out, "rank", rank_check(args, spec, big))
     parts["rank"] = json.loads((args.out / "rank.json").read_text())
+    if args.until == "rank":
+        return
+    if not (args.out / "scratch.json").exists():
+        write(args.out, "scratch", scratch_part(args, spec, args.work))
+    parts["scratch"] = json.loads((args.out / "scratch.json").read_text())
+    if args.until == "scratch":
+        return
     t0 = time.perf_counter()
     if not (args.out / "ablation.json").exists():
         found = ablation(args, spec, args.work / "ablation")
         write(args.out, "ablation", {**found, "wall_s": time.perf_counter() - t0})
     parts["ablation"] = json.loads((args.out / "ablation.json").read_text())
     kept = parts["ablation"]["kept"]
+    if args.until == "ablation":
+        return
     # With --imitation the kept configuration trains afresh (the ablation's policy did not start by imitation).
     folder = args.work / (f"{kept}-imitation" if args.imitation else f"ablation/{kept}")
     t0 = time.perf_counter()
@@ -404,8 +457,11 @@ def main():
         ablated = args.work / "ablation"  # absent when ablation.json came from an earlier run
         runs = sorted(p for p in ablated.iterdir() if p.is_dir()) if ablated.exists() else []
         pack_logs(runs + ([folder] if folder not in runs else []), args.out / "tb.tgz")
-    study = {"device_name": info["device_name"], "diameter": args.diameter, "policy": kept}
-    held_out_part(args, spec, folder / "model_seed0.zip", args.out, args.work, study, started)
+    if args.until == "main":
+        return
+    study = {"device_name": info["device_name"], "diameter": args.diameter, "policy": kept,
+             "scratch_s": parts["scratch"]["wall_s"] / len(parts["scratch"]["rows"])}
+    held_out_part(args, spec, folder / "model_seed0.zip", args.out, args.work, study, started, parts["scratch"])
     study["wall_s"] = time.perf_counter() - started
     write(args.out, "held_out", study)
     r = parts["rank"]
