@@ -378,6 +378,8 @@ def main():
                     help="train the kept configuration afresh, first imitating this many simulated random designs")
     ap.add_argument("--imitation-epochs", type=int, default=20)
     ap.add_argument("--mask-epochs", type=int, default=30, help="with --imitation: the mask net's (0: none)")
+    ap.add_argument("--mask-batch", type=int, default=32,
+                    help="with --imitation: the mask net's demonstrations per step (32 suits a few thousand)")
     ap.add_argument("--workers", type=int, default=-1,
                     help="processes for the from-scratch searches' host work (default: the cores less two)")
     ap.add_argument("--until", choices=PARTS, default=PARTS[-1],
@@ -445,7 +447,8 @@ def main():
                 print(f"warning: {note}", flush=True)
         imitation = (ImitationConfig(sheets=demos, epochs=args.imitation_epochs,
                                      time_limit_s=limits.get("imitation")) if args.imitation else None)
-        masks = MaskConfig(epochs=args.mask_epochs, time_limit_s=limits.get("masks")) if args.imitation else None
+        masks = (MaskConfig(epochs=args.mask_epochs, batch=args.mask_batch, time_limit_s=limits.get("masks"))
+                 if args.imitation else None)
         train(folder, "distribution", budget=sheets, config=config, spec=spec, device=args.device, resume=True,
               progress=not args.quiet, label=f"{kept} to {sheets}", imitation=imitation, masks=masks)
         card = json.loads((folder / "model_seed0.card.json").read_text())
