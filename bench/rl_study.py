@@ -1,8 +1,9 @@
 """Amortized design on a GPU: train a policy on the target distribution, then measure it on the held-out set
 against the default optimizer (memetic) run from scratch.
 
-    python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --deadline-s 540   # 5-9 minutes, one H100
-    python bench/rl_study.py --smoke --out DIR                                          # tiny, a CPU in minutes
+    python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --until scratch   # ~6 min on an H100
+    python bench/rl_study.py --device cuda --out DIR --work /tmp/rl --deadline-s 540  # the rest, ~9 min
+    python bench/rl_study.py --smoke --out DIR                                         # tiny, a CPU in minutes
 
 DIR gets at most 9 flat files, each written as soon as its part is done (held_out.json after every target):
 info.json, rank.json, scratch.json, ablation.json, main.json, held_out.json, main_curve.png, tb.tgz (the
