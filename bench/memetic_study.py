@@ -126,7 +126,8 @@ def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[d
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "memetic_study.json").write_text(json.dumps(
         {"device": args.device, "budget": args.budget, "diameter": args.diameter, "variants": variants,
-         "reachable_seed": args.reachable_seed, "wall_s": wall, "workers": len(groups), **timing, "rows": rows},
+         "reachable_seed": args.reachable_seed, "reachable_literal": args.reachable_literal,
+         "wall_s": wall, "workers": len(groups), **timing, "rows": rows},
         indent=1))
     return rows
 
