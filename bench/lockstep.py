@@ -4,7 +4,7 @@ what shares its batch. The searches' host work (the surrogate, the swaps, the co
 processes while the main process keeps the GPU. Used by ``memetic_study.py`` and ``rl_study.py``.
 
 A search is a dict: {"config": MemeticConfig, "budget": sheets, "top": (n, n) target, metres, "align": as
-``Evaluator``'s}; other keys are the caller's.
+``Evaluator``'s, optionally "initial": designs its first generation starts from}; other keys are the caller's.
 """
 
 from __future__ import annotations
@@ -59,7 +59,8 @@ class Group:
         spec = SheetSpec(diameter_voxels=n)
         self.n = n
         self.budgets = [s["budget"] for s in searches]
-        self.items = [(Memetic(s["config"]), Evaluator(s["top"], spec, align=s["align"])) for s in searches]
+        self.items = [(Memetic(s["config"], initial=s.get("initial")), Evaluator(s["top"], spec, align=s["align"]))
+                      for s in searches]
         self.states = [m.start_state(e) for m, e in self.items]
 
     def __len__(self):

@@ -29,8 +29,10 @@ from lockstep import call_all, generation, start_groups  # noqa: E402
 
 from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
+from optim.masks import load_masks  # noqa: E402
 from optim.memetic import MemeticConfig  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
+from sim.grid import disc_mask  # noqa: E402
 from sim.targets import load_target  # noqa: E402
 
 
@@ -57,6 +59,9 @@ def main():
     ap.add_argument("--checkpoints", default="240,1200,2400")
     ap.add_argument("--run-length", type=float, default=None,
                     help="bonds: the features' run length for every search (surrogate.RUN_LENGTH; 0: unweighted)")
+    ap.add_argument("--masks", type=Path, help="a mask net (masks_seed{s}.pt, from train --imitation) whose decodes "
+                                             "start every search, --decodes of them in its first generation")
+    ap.add_argument("--decodes", type=int, default=8)
     ap.add_argument("--workers", type=int, default=-1,
                     help="processes for the searches' own work (default: the cores less two; 0 or 1: in-process)")
     args = ap.parse_args()
@@ -73,6 +78,12 @@ def main():
         # One name with several fiber counts (monkey_saddle:7,monkey_saddle:10) gets the count in its label.
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
+    designer = None
+    if args.masks is not None:
+        designer = load_masks(args.masks)
+        if designer.n != args.diameter:
+            raise SystemExit(f"error: {args.masks} is a mask net for the {designer.n}-voxel sheet, not {args.diameter}")
+    disc = disc_mask(args.diameter)
     for vname, fields in variants.items():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
@@ -83,8 +94,11 @@ def main():
             if not label.startswith(only) or seed >= seeds:
                 continue
             config = MemeticConfig(fibers_per_face=k, trials=1, seed=offset + seed, generations=10**6, **fields)
+            if designer is not None and designer.k != int(k):
+                raise SystemExit(f"error: {args.masks} places {designer.k} fibers a face; {label} has {k}")
+            initial = None if designer is None else designer.designs(np.where(disc, target, np.nan), args.decodes, 0)
             searches.append({"variant": vname, "target": label, "seed": offset + seed, "config": config,
-                             "budget": budget, "top": target, "align": None if align else "plane"})
+                             "budget": budget, "top": target, "align": None if align else "plane", "initial": initial})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
     workers = min(args.workers if args.workers >= 0 else max(1, (os.cpu_count() or 2) - 2), len(searches))
     groups = start_groups(searches, workers, spec.diameter_voxels, args.run_length)
@@ -127,6 +141,7 @@ def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[d
     (args.out / "memetic_study.json").write_text(json.dumps(
         {"device": args.device, "budget": args.budget, "diameter": args.diameter, "variants": variants,
          "reachable_seed": args.reachable_seed, "reachable_literal": args.reachable_literal,
+         "masks": None if args.masks is None else str(args.masks), "decodes": args.decodes if args.masks else 0,
          "wall_s": wall, "workers": len(groups), **timing, "rows": rows},
         indent=1))
     return rows
