@@ -22,19 +22,13 @@ from scipy.optimize import linear_sum_assignment
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from optim.evaluate import Evaluator, genome_to_pattern  # noqa: E402
-from optim.ga import random_genomes  # noqa: E402
-from sim import SheetSpec, simulate  # noqa: E402
+from memetic_study import reachable_designs  # noqa: E402
+
+from optim.evaluate import Evaluator  # noqa: E402
+from optim.moves import fiber_gap  # noqa: E402
+from sim import SheetSpec  # noqa: E402
 from sim.fibers import fiber_mask  # noqa: E402
 from sim.grid import disc_mask  # noqa: E402
-
-
-def true_designs(count: int, seed: int, k: int, spec: SheetSpec, device: str):
-    """(genomes, tops) of the study's reachable targets: its draw, the converged ``count`` of 2 x count."""
-    genomes = random_genomes(np.random.default_rng(seed), 2 * count, k, spec.diameter_voxels)
-    result = simulate([genome_to_pattern(g) for g in genomes], spec=spec, device=device)
-    ok = np.flatnonzero(result.converged)[:count]
-    return genomes[ok], result.top[ok]
 
 
 def shared(a: np.ndarray, b: np.ndarray, n: int) -> list[float]:
@@ -51,8 +45,7 @@ def matched(found: np.ndarray, true: np.ndarray) -> list[tuple[int, int, int]]:
     """(face, found slot, true slot): per face, the assignment of least endpoint distance (either end order)."""
     pairs = []
     for face in range(2):
-        cost = np.array([[min(np.abs(a - b).sum(), np.abs(a - b[[2, 3, 0, 1]]).sum()) for b in true[face]]
-                         for a in found[face]])
+        cost = np.array([[fiber_gap(a, b) for b in true[face]] for a in found[face]])
         rows, cols = linear_sum_assignment(cost)
         pairs += [(face, int(j), int(i)) for j, i in zip(rows, cols)]
     return pairs
@@ -94,7 +87,7 @@ def main():
     spec = SheetSpec(diameter_voxels=study["diameter"])
     count = 1 + max(int(r["target"][len("reachable"):]) for r in study["rows"] if r["target"].startswith("reachable"))
     k = np.array(rows[wanted[0]]["best_genome"]).shape[1]
-    genomes, tops = true_designs(count, study["reachable_seed"], k, spec, args.device)
+    genomes, tops = reachable_designs(count, study["reachable_seed"], k, spec, args.device)
     # The walk scores as the study did (its JSON says so; older ones do not, hence --aligned).
     align = None if study.get("reachable_literal", not args.aligned) else "plane"
     out = {"study": str(args.study), "diameter": spec.diameter_voxels, "targets": {}}

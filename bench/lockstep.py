@@ -126,6 +126,12 @@ def call_all(groups: list, name: str, args: list | None = None) -> list:
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def worker_count(requested: int, searches: int) -> int:
+    """Worker processes for ``searches`` searches: ``requested`` (0 or 1: in-process), or with -1 the cores
+    less two (the main process and the simulator keep theirs); never more than the searches."""
+    return min(requested if requested >= 0 else max(1, (os.cpu_count() or 2) - 2), searches)
+
+
 def start_groups(searches, workers, n, run_length=None) -> list:
     """One in-process Group for workers <= 1, else one worker process per share of the searches."""
     if workers <= 1:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -25,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lockstep import call_all, generation, start_groups  # noqa: E402
+from lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
 
 from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
@@ -36,11 +35,18 @@ from sim.grid import disc_mask  # noqa: E402
 from sim.targets import load_target  # noqa: E402
 
 
-def reachable(count: int, seed: int, k: int, spec: SheetSpec, device: str) -> list[np.ndarray]:
-    """The settled tops (n, n) of ``count`` random k + k designs that converged."""
+def reachable_designs(count: int, seed: int, k: int, spec: SheetSpec, device: str) -> tuple[np.ndarray, np.ndarray]:
+    """(genomes (count, 2, k, 4), settled tops (count, n, n)) of the first ``count`` of 2 x count random
+    k + k designs (the paper's uniform draw) that converged."""
     genomes = random_genomes(np.random.default_rng(seed), 2 * count, k, spec.diameter_voxels)
     result = simulate([genome_to_pattern(g) for g in genomes], spec=spec, device=device)
-    return [top for top, ok in zip(result.top, result.converged) if ok][:count]
+    ok = np.flatnonzero(result.converged)[:count]
+    return genomes[ok], result.top[ok]
+
+
+def reachable(count: int, seed: int, k: int, spec: SheetSpec, device: str) -> list[np.ndarray]:
+    """The settled tops (n, n) of ``count`` random k + k designs that converged."""
+    return list(reachable_designs(count, seed, k, spec, device)[1])
 
 
 def main():
@@ -100,8 +106,7 @@ def main():
             searches.append({"variant": vname, "target": label, "seed": offset + seed, "config": config,
                              "budget": budget, "top": target, "align": None if align else "plane", "initial": initial})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
-    workers = min(args.workers if args.workers >= 0 else max(1, (os.cpu_count() or 2) - 2), len(searches))
-    groups = start_groups(searches, workers, spec.diameter_voxels, args.run_length)
+    groups = start_groups(searches, worker_count(args.workers, len(searches)), spec.diameter_voxels, args.run_length)
     t0 = time.perf_counter()
     timing = {"sim_s": 0.0}  # the simulator's share of the wall; the rest is the searches' own work
     generation_count = 0

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import time
@@ -53,7 +52,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lockstep import call_all, generation, start_groups  # noqa: E402
+from lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
 
 from envs.held_out import held_out_set  # noqa: E402
 from envs.targets import TargetDistribution, random_designs  # noqa: E402
@@ -242,8 +241,7 @@ def scratch_part(args, spec: SheetSpec, work: Path) -> dict:
             config = MemeticConfig(fibers_per_face=K, population=pop, generations=10**6, trials=1, seed=0)
             searches.append({"target": t.name, "label": label, "budget": budget, "top": top,
                              "align": alignment_for(path), "config": config})
-    workers = min(args.workers if args.workers >= 0 else max(1, (os.cpu_count() or 2) - 2), len(searches))
-    groups = start_groups(searches, workers, spec.diameter_voxels)
+    groups = start_groups(searches, worker_count(args.workers, len(searches)), spec.diameter_voxels)
     t0, timing, generations = time.perf_counter(), {"sim_s": 0.0}, 0
     while generation(groups, spec.diameter_voxels, args.device, timing, relax) is not None:
         generations += 1

@@ -258,8 +258,6 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
             "device": device}
     if resume and (out / "config.json").exists():
         saved = json.loads((out / "config.json").read_text())
-        # A time limit says how far a phase may go on this machine, not what it learns: it may change.
-        timeless = lambda d: d if d is None else {key: v for key, v in d.items() if key != "time_limit_s"}  # noqa: E731
         diff = [k for k in ("algo", "target", "fibers_per_face", "sheet", "scoring", "relax")
                 if saved.get(k) != meta[k]]
         diff += [k for k in ("imitation", "masks") if timeless(saved.get(k)) != timeless(meta[k])]
@@ -294,6 +292,12 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
                "sheet": spec.to_dict()}
     write_json(out / "best.json", summary)
     return summary
+
+
+def timeless(settings: dict | None) -> dict | None:
+    """A phase's settings less its time limit, which says how far it may go on this machine, not what it
+    learns: a resume may change it."""
+    return settings if settings is None else {k: v for k, v in settings.items() if k != "time_limit_s"}
 
 
 def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLConfig, spec: SheetSpec,
