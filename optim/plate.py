@@ -25,7 +25,7 @@ from scipy.sparse.linalg import splu
 from sim.grid import disc_mask
 from sim.metrics import plane_basis, remove_plane
 
-from .surrogate import CELLS
+from .surrogate import CELLS, columns
 
 FIT_SHEETS = 128  # the latest sheets the scales are fitted to
 
@@ -118,8 +118,7 @@ class PlateModel:
     def change(self, dx: np.ndarray, block: slice, outputs: np.ndarray | None = None) -> np.ndarray:
         """The change of the heights (M, q), or of the heights at ``outputs`` only, when the features in
         ``block`` change by dx (M, block's length) and the others stay."""
-        w = self.weights[block]
-        return np.asarray(dx, np.float64) @ (w if outputs is None else w[:, outputs])
+        return np.asarray(dx, np.float64) @ columns(self, "weights", block, outputs)
 
 
 class Blend:

@@ -49,18 +49,12 @@ def run_weights(bonds: np.ndarray, axis: int, scale: float) -> np.ndarray:
     """float32, the shape of ``bonds`` (bool): each bond's weight 1 - exp(-L / scale), where L is the number
     of bonds in the unbroken run along ``axis`` that it belongs to (0 where there is no bond)."""
     x = np.moveaxis(bonds, axis, -1)
-    ahead = np.zeros(x.shape, np.int32)  # bonds in the run up to and including this one
-    behind = np.zeros(x.shape, np.int32)  # from this one on
-    run = np.zeros(x.shape[:-1], np.int32)
-    for i in range(x.shape[-1]):
-        run = (run + 1) * x[..., i]
-        ahead[..., i] = run
-    run[:] = 0
-    for i in range(x.shape[-1] - 1, -1, -1):
-        run = (run + 1) * x[..., i]
-        behind[..., i] = run
-    length = ahead + behind - 1
-    weight = np.where(x, 1 - np.exp(-length / scale), 0).astype(np.float32)
+    # Each run opens where a line steps from no bond to a bond and closes where it steps back; read row-major,
+    # the runs' bonds come in order, so each run's length repeated over its bonds fills the bonds in order.
+    edges = np.diff(np.pad(x.reshape(-1, x.shape[-1]), ((0, 0), (1, 1))).astype(np.int8), axis=1)
+    lengths = np.flatnonzero(edges.ravel() == -1) - np.flatnonzero(edges.ravel() == 1)
+    weight = np.zeros(x.shape, np.float32)
+    weight[x] = 1 - np.exp(-np.repeat(lengths, lengths) / scale)
     return np.moveaxis(weight, -1, axis)
 
 
@@ -118,8 +112,19 @@ class ShapeModel:
     def change(self, dx: np.ndarray, block: slice, outputs: np.ndarray | None = None) -> np.ndarray:
         """The change of the heights (M, q), or of the heights at ``outputs`` only, when the features in
         ``block`` change by dx (M, block's length) and the others stay."""
-        alpha = self.alpha if outputs is None else self.alpha[:, outputs]
-        return (np.asarray(dx, np.float64) @ self.xc[:, block].T) @ alpha
+        return (np.asarray(dx, np.float64) @ self.xc[:, block].T) @ columns(self, "alpha", slice(None), outputs)
+
+
+def columns(model, name: str, block: slice, outputs: np.ndarray | None) -> np.ndarray:
+    """``model``'s matrix ``name`` at rows ``block`` and columns ``outputs`` (all: None), copied once per
+    model: a search asks for the same outputs thousands of times, and each copy is megabytes."""
+    if outputs is None:
+        return getattr(model, name)[block]
+    cache = model.__dict__.setdefault("_columns", {})
+    key = (name, block.start, block.stop, block.step, np.asarray(outputs).tobytes())
+    if key not in cache:
+        cache[key] = np.ascontiguousarray(getattr(model, name)[block][:, outputs])
+    return cache[key]
 
 
 def disc_heights(tops: np.ndarray) -> np.ndarray:

@@ -165,10 +165,20 @@ def swap_children(model: ShapeModel, genome: np.ndarray, residual: np.ndarray, f
                      for f in range(2)])  # (2, k, q')
     residual = flatten(residual).astype(np.float32)
 
+    k = genome.shape[1]
+    work = np.empty(gain.shape[1:], np.float32)  # (C, q'): one slot's misses at a time, reused
+
     def scores(r):
         """(2, k, C): the predicted L1 miss of each (face, slot, catalog fiber) replacement from residual r."""
         base = r[None, None, :] - lose  # (2, k, q')
-        return np.abs(base[:, :, None, :] + gain[:, None, :, :]).sum(axis=-1)
+        out = np.empty((2, k, gain.shape[1]), np.float32)
+        # A slot at a time, in place: the whole (2, k, C, q') block would not stay in cache (same sums, bit for bit).
+        for f in range(2):
+            for s in range(k):
+                np.add(gain[f], base[f, s], out=work)
+                np.abs(work, out=work)
+                work.sum(axis=-1, out=out[f, s])
+        return out
 
     first = scores(residual)
     order = np.argsort(first, axis=None, kind="stable")[:count]
