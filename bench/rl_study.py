@@ -14,8 +14,10 @@ DIR/work), which may be left behind; the held-out part needs the policy the main
 With --deadline-s the kept policy trains on only as far as leaves --held-out-allowance-s (120) before that
 many seconds from the start (at the rate its ablation run had; main.json says if it was cut; with
 --imitation the demonstrations, the imitation and the mask net are cut to fit as well), the held-out part
-starts no target past it, and the table covers the targets done; the targets are taken one of each family
-at a time, so a cut keeps every family.
+starts no target past it, and the table covers the targets done; the targets are taken one of each family at a
+time, so a cut keeps every family. A training too long for one call goes on over several: a later call with
+--train-on and the same --work (on the same machine) trains the cut policy on from its checkpoint to --sheets
+or its own deadline, and rewrites main.json.
 
 Parts:
 
@@ -156,6 +158,24 @@ def share_time(left: float, rate: float, imitation: int) -> tuple[int, dict, int
     rest = max(0.0, left - demos / rate)
     limits = {"imitation": max(1.0, 0.3 * rest), "masks": max(1.0, 0.2 * rest)}
     return demos, limits, max(1, int(0.5 * rest * rate))
+
+
+def train_on(args, folder: Path) -> dict | None:
+    """With --train-on, the main part's earlier main.json, whose training a deadline cut and which now trains
+    on from its checkpoint in ``folder``; None when there is nothing to train on (no --train-on, or the main
+    part not run yet). Fails, naming what is missing, when the checkpoint is not there."""
+    path = args.out / "main.json"
+    if not args.train_on or not path.exists():
+        return None
+    earlier = json.loads(path.read_text())
+    if earlier["sheets"]["training"] >= args.sheets:
+        print(f"--train-on: the kept policy has trained on {earlier['sheets']['training']} sheets already, "
+              f"--sheets is {args.sheets}: nothing to train", flush=True)
+        return None
+    if not (folder / "checkpoint_seed0.pkl").exists():
+        raise SystemExit(f"error: --train-on needs the main part's checkpoint {folder / 'checkpoint_seed0.pkl'}, "
+                         f"which is not there: --work must be the folder of the call that wrote {path}")
+    return earlier
 
 
 def phases(card: dict) -> dict:
@@ -381,6 +401,9 @@ def main():
                     help="with --imitation: the mask net's demonstrations per step (32 suits a few thousand)")
     ap.add_argument("--workers", type=int, default=-1,
                     help="processes for the from-scratch searches' host work (default: the cores less two)")
+    ap.add_argument("--train-on", action="store_true",
+                    help="train the kept policy on from the checkpoint in --work to --sheets (or the deadline), though "
+                         "main.json is written: a training longer than one call spread over several")
     ap.add_argument("--until", choices=PARTS, default=PARTS[-1],
                     help="stop after this part (each part's JSON in --out is kept, and a later run skips it)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -423,15 +446,21 @@ def main():
     # With --imitation the kept configuration trains afresh (the ablation's policy did not start by imitation).
     folder = args.work / (f"{kept}-imitation" if args.imitation else f"ablation/{kept}")
     t0 = time.perf_counter()
-    if not (args.out / "main.json").exists():
+    earlier = train_on(args, folder)
+    if earlier is not None or not (args.out / "main.json").exists():
         config = RLConfig(**parts["ablation"]["rows"][kept]["config"])
         sheets, note, limits = args.sheets, None, {}
         demos = args.imitation
+        if earlier is not None:  # the phases before RL are done: the same settings, so the run resumes
+            saved = json.loads((folder / "config.json").read_text())
+            demos = saved["imitation"]["sheets"] if saved.get("imitation") else 0
         if args.deadline_s:  # what the kept configuration's ablation run took says how far the time left goes
             row = parts["ablation"]["rows"][kept]
             rate = row["sheets"] / row["wall_s"]
             left = max(0.0, args.deadline_s - (time.perf_counter() - started) - args.held_out_allowance_s)
-            if args.imitation:
+            if earlier is not None:
+                affordable = earlier["sheets"]["training"] + int(left * rate)
+            elif args.imitation:
                 demos, limits, affordable = share_time(left, rate, args.imitation)
             else:
                 affordable = row["sheets"] + int(left * rate)
@@ -451,7 +480,11 @@ def main():
         train(folder, "distribution", budget=sheets, config=config, spec=spec, device=args.device, resume=True,
               progress=not args.quiet, label=f"{kept} to {sheets}", imitation=imitation, masks=masks)
         card = json.loads((folder / "model_seed0.card.json").read_text())
-        write(args.out, "main", {"kept": kept, "folder": str(folder), "wall_s": time.perf_counter() - t0,
+        wall = time.perf_counter() - t0 + (earlier["wall_s"] if earlier is not None else 0.0)
+        if earlier is not None:
+            limits = earlier["time_limits_s"]
+        write(args.out, "main", {"kept": kept, "folder": str(folder), "wall_s": wall,
+                                 "calls": 1 + (earlier.get("calls", 1) if earlier is not None else 0),
                                  "sheets": card["sheets_seen"], "evaluations": card["evaluations"],
                                  "held_out": card["evaluation"]["summary"], "cut": note, "time_limits_s": limits,
                                  "phases": phases(card)})
