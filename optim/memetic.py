@@ -49,13 +49,16 @@ from .ga import SearchConfig, kept_best, record_history, trial_rngs
 from .moves import (
     MOVES,
     Guide,
+    Quadric,
     apply_move,
     changed_slot,
     curvature_need,
     guided_design,
     inert_fiber,
+    lattice_design,
     neighbours,
     prior_design,
+    target_quadric,
 )
 from .plate import Blend, PlateModel
 from .surrogate import ShapeModel, bond_features, disc_heights, fiber_features, full_tops
@@ -102,7 +105,11 @@ class MemeticConfig(SearchConfig):
     needs two generations of data before it screens) or "blend" (``plate.Blend``, the two weighted by their
     errors); designs: how many designs per generation the surrogate lays from no fibers (``designed``), each
     from a random half of the swaps' catalog, offered with the swaps (and, once the surrogate has data, at
-    restarts). The design reported is always the one with the least error."""
+    restarts); lattice: the share of the fresh designs (the first generation's, and those of a restart) that
+    are evenly spaced parallel chords on each face, along the directions the target's curvature asks of
+    each face (``moves.lattice_design``; the rest are drawn as the paper draws them, from the row/column
+    prior and along the target's curvature, a third each). The design reported is always the one with the
+    least error."""
 
     population: int = 48
     generations: int = 50
@@ -116,6 +123,7 @@ class MemeticConfig(SearchConfig):
     curvature: float = 0.5
     surrogate: str = "blend"
     designs: int = 4
+    lattice: float = 0.25
 
     def __post_init__(self):
         super().__post_init__()
@@ -140,6 +148,8 @@ class MemeticConfig(SearchConfig):
                              f"got {self.curvature!r}")
         if not isinstance(self.designs, int) or self.designs < 0:
             raise ValueError(f"designs must be a whole number per generation (0: none), got {self.designs!r}")
+        if not (isinstance(self.lattice, (int, float)) and 0 <= self.lattice <= 1):
+            raise ValueError(f"lattice must be a share of the fresh designs in [0, 1] (0: none), got {self.lattice!r}")
         if self.surrogate not in SURROGATES:
             raise ValueError(f"surrogate must be one of {', '.join(SURROGATES)}, got {self.surrogate!r}")
         if not 0 <= self.combine <= 1 - self.polish - self.swap:
@@ -232,11 +242,15 @@ class Memetic:
         p = rate / rate.sum()
         return (1 - FLOOR * len(MOVES)) * p + FLOOR
 
-    def _fresh(self, rng, flat: Guide, n):
-        """A design from no parent: a third drawn as the paper's GA draws them (endpoints uniform), a third
-        from the row/column prior, a third laid along the target's own curvature. Weak stepped fibers suit
-        shallow targets, straight ones deep ones; selection keeps what fits."""
-        k, u = self.config.fibers_per_face, rng.random()
+    def _fresh(self, rng, flat: Guide, n, quadric: Quadric):
+        """A design from no parent: ``lattice`` of them evenly spaced parallel chords, the rest a third each
+        drawn as the paper's GA draws them (endpoints uniform), from the row/column prior, and laid along the
+        target's own curvature. Weak stepped fibers suit shallow targets, straight ones deep ones; selection
+        keeps what fits."""
+        k, u, lattice = self.config.fibers_per_face, rng.random(), self.config.lattice
+        if u < lattice:
+            return lattice_design(rng, quadric, k, n)
+        u = (u - lattice) / (1 - lattice)  # the same draw as without lattices when lattice is 0
         if u < 1 / 3:
             return rng.integers(0, n, size=(2, k, 4))
         return prior_design(rng, k, n) if u < 2 / 3 else guided_design(rng, flat, k, n)
@@ -247,6 +261,7 @@ class Memetic:
         c, rng, memo = self.config, state.rngs[t], state.memo[t]
         n, voxel = evaluator.spec.diameter_voxels, evaluator.spec.voxel_size_m
         flat = curvature_need(evaluator.target, None, voxel)
+        quadric = target_quadric(evaluator.target)
         pool, errors = state.pool[t], state.pool_errors[t]
         order = np.argsort(errors, kind="stable")
         weights = self._weights(state.successes[t], state.uses[t])
@@ -294,7 +309,7 @@ class Memetic:
         while len(kids) < count:
             for _ in range(100):
                 if len(pool) == 0:
-                    child, parent, used = self._fresh(rng, flat, n), -1, []
+                    child, parent, used = self._fresh(rng, flat, n, quadric), -1, []
                 else:
                     # Rank-biased parent: the best is drawn most, the last of the pool least.
                     parent = int(order[int(len(order) * rng.random() ** 2)])
@@ -309,7 +324,7 @@ class Memetic:
                 if take(child, parent, used):
                     break
             else:  # a pool whose every neighbour was simulated already: a fresh design instead
-                take(self._fresh(rng, flat, n), -1, [])
+                take(self._fresh(rng, flat, n, quadric), -1, [])
         return np.stack(kids), parents, moves, np.array(kinds)
 
     @staticmethod

@@ -8,7 +8,7 @@ fiber off the disc, move it to the other face, and recombine two designs fiber b
 steered by a curvature guide (``curvature_need``): a top fiber curls the sheet up along itself and a bottom
 fiber down, so the principal curvatures the target still lacks say where a fiber is missing, on which face
 and along which direction, or which fiber works against it. Also here: the priors fresh designs are drawn
-from, and every one-voxel neighbour of a design.
+from (evenly spaced parallel chords among them), and every one-voxel neighbour of a design.
 """
 
 from __future__ import annotations
@@ -174,6 +174,69 @@ def guided_design(rng: np.random.Generator, guide: Guide, k: int, n: int) -> np.
     for face in range(2):  # a face the target never asks for keeps its spare slots off the disc
         for f in range(filled[face], k):
             genome[face, f] = inert if inert is not None else rng.integers(0, n, size=4)
+    return genome
+
+
+@dataclass
+class Quadric:
+    """The best quadric h = a x^2 + b y^2 + c x y + (a plane) through a target's heights on the disc: the
+    uniform curvature a design of parallel chords gives. ``values`` (2,), 1/voxel^2 times metres, ascending,
+    and ``vectors`` (2, 2), columns, (x, y) in the grid's axes: its principal curvatures and directions;
+    ``fit``: the share of what a plane leaves of the target that the quadric explains (R^2, 0..1)."""
+
+    values: np.ndarray
+    vectors: np.ndarray
+    fit: float
+
+
+def target_quadric(target: np.ndarray) -> Quadric:
+    """The ``Quadric`` of a target (n, n), metres, NaN off the disc."""
+    n = target.shape[0]
+    inside = disc_mask(n) & np.isfinite(target)
+    i, j = np.nonzero(inside)
+    x, y, h = i - (n - 1) / 2, j - (n - 1) / 2, target[inside]
+    plane = np.stack([x, y, np.ones_like(x)], axis=1)
+    full = np.concatenate([np.stack([x * x, y * y, x * y], axis=1), plane], axis=1)
+    coef = np.linalg.lstsq(full, h, rcond=None)[0]
+    left = ((plane @ np.linalg.lstsq(plane, h, rcond=None)[0] - h) ** 2).sum()
+    fit = 1.0 - ((full @ coef - h) ** 2).sum() / left if left > 0 else 0.0
+    values, vectors = np.linalg.eigh(np.array([[2 * coef[0], coef[2]], [coef[2], 2 * coef[1]]]))
+    return Quadric(values, vectors, float(np.clip(fit, 0.0, 1.0)))
+
+
+def lattice_design(rng: np.random.Generator, quadric: Quadric, k: int, n: int) -> np.ndarray:
+    """A fresh design of evenly spaced parallel chords on each face, the classic layout for a sheet bent one
+    way by each face (the paper's hand saddle is three rows over three columns), read from the target's
+    best quadric (``target_quadric``): its positive principal curvature asks for top chords along its
+    direction, its negative one for bottom chords. It is followed as often as it explains the target (its
+    ``fit``); otherwise a face gets a random direction. A face gets chords three times as often as its share
+    of the squared principal curvatures (a face the target never asks for gets none), 1 to k of them,
+    spaced about the grid's width over their number plus one with a random spread and offset, snapped to
+    the nearer axis half the time (a straight fiber bends the sheet several times as much as a stepped
+    one). Spare slots lie off the disc."""
+    values, vectors = quadric.values, quadric.vectors
+    squares = float((values ** 2).sum())
+    genome = np.zeros((2, k, 4), np.int64)
+    inert = inert_fiber(n)
+    centre = (n - 1) / 2
+    for face in range(2):  # the top face takes the larger curvature (eigh's last), the bottom the smaller
+        value, vector = (values[1], vectors[:, 1]) if face == 0 else (-values[0], vectors[:, 0])
+        if squares > 0 and rng.random() < quadric.fit:
+            theta, share = float(np.arctan2(vector[1], vector[0])), max(float(value), 0.0) ** 2 / squares
+        else:
+            theta, share = rng.uniform(0.0, np.pi), 0.5
+        if rng.random() < 0.5:
+            theta = 0.0 if abs(np.cos(theta)) >= abs(np.sin(theta)) else np.pi / 2
+        count = int(rng.integers(1, k + 1)) if rng.random() < 3 * share else 0
+        spacing = n / (count + 1) * rng.uniform(0.7, 1.3)
+        offset = rng.uniform(-0.5, 0.5) * spacing
+        u, normal = np.array([np.cos(theta), np.sin(theta)]), np.array([-np.sin(theta), np.cos(theta)])
+        for slot in range(k):
+            if slot < count:
+                p = centre + (offset + (slot - (count - 1) / 2) * spacing) * normal
+                genome[face, slot] = extend_to_rim(np.concatenate([p - u, p + u]), n)
+            else:
+                genome[face, slot] = inert if inert is not None else rng.integers(0, n, size=4)
     return genome
 
 

@@ -6,7 +6,17 @@ import pytest
 from optim import surrogate
 from optim.evaluate import Evaluator, curvature_errors, genome_to_pattern
 from optim.memetic import Memetic, MemeticConfig, design_key, distinct
-from optim.moves import MOVES, apply_move, curvature_need, extend_to_rim, merge_nearest, merged, neighbours
+from optim.moves import (
+    MOVES,
+    apply_move,
+    curvature_need,
+    extend_to_rim,
+    lattice_design,
+    merge_nearest,
+    merged,
+    neighbours,
+    target_quadric,
+)
 from optim.surrogate import ShapeModel, bond_features, fiber_features
 from optim.swaps import (
     COMBINE_DEPTH,
@@ -22,6 +32,7 @@ from optim.swaps import (
 from sim import SheetSpec, simulate
 from sim.fibers import FiberPattern, fiber_mask
 from sim.metrics import simulation_error
+from sim.targets import from_function
 
 TINY = SheetSpec(diameter_voxels=15)
 
@@ -117,6 +128,32 @@ def test_the_guide_reads_face_and_direction_from_curvature():
     assert np.abs(curvature_need(shape, shape, spec.voxel_size_m).lam).max() == 0
 
 
+def test_lattices_follow_the_target_quadric():
+    """x^2 - y^2 asks for top chords along x and bottom ones along y, evenly spaced; x^2 for top chords only;
+    a target no quadric explains (x^3 - 3 x y^2) for chords in any direction."""
+    n = 25
+    spec = SheetSpec(diameter_voxels=n)
+    saddle_like = target_quadric(from_function(lambda x, y: 0.01 * (x ** 2 - y ** 2), spec))
+    assert saddle_like.fit > 0.999
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        genome = lattice_design(rng, saddle_like, 5, n)
+        assert genome.min() >= 0 and genome.max() < n
+        on = [[f for f in face if fiber_mask(f, n).any()] for face in genome]
+        assert all(f[1] == f[3] and {f[0], f[2]} == {0, n - 1} for f in on[0])  # rows, rim to rim
+        assert all(f[0] == f[2] and {f[1], f[3]} == {0, n - 1} for f in on[1])  # columns
+        rows = sorted(f[1] for f in on[0])
+        if len(rows) >= 3:  # evenly spaced, to the voxel
+            assert np.ptp(np.diff(rows)) <= 1
+    cylinder = target_quadric(from_function(lambda x, y: 0.01 * x ** 2, spec))
+    assert not any(fiber_mask(f, n).any() for _ in range(20) for f in lattice_design(rng, cylinder, 5, n)[1])
+    monkey = target_quadric(from_function(lambda x, y: 0.01 * (x ** 3 - 3 * x * y ** 2), spec))
+    assert monkey.fit < 0.01
+    angles = {round(float(np.arctan2(f[3] - f[1], f[2] - f[0])) % np.pi, 1) for _ in range(40)
+              for f in lattice_design(rng, monkey, 5, n)[0] if fiber_mask(f, n).any()}
+    assert len(angles) > 4
+
+
 @pytest.mark.parametrize("settings", [dict(screen=1), dict(screen=3, swap=0.0, polish=0.5), dict(screen=3)])
 def test_same_seed_same_run_and_the_budget_is_exact(axis_target, settings):
     # Swaps (on unless screen is 1 or swap 0) start once the surrogate has two generations of data.
@@ -180,15 +217,15 @@ def test_trials_are_independent(axis_target):
 
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
-    design itself (under 1 %). With the default search seed 8 reaches it at 144 sheets. Other seeds settle
+    design itself (under 1 %). With the default search seed 5 reaches it at 240 sheets. Other seeds settle
     first at 1.91 %, in a basin where each face has its long fiber a voxel off centre and a shorter one on
     the other side; leaving it takes both faces' fibers merged at once (the merge move), since either alone
-    gives 5.6 %. Of seeds 0-9 within 480 sheets, 5 reach 0 % (seeds 1, 3, 6, 7, 8); without the merge move
-    only seed 1 did."""
+    gives 5.6 %. Of seeds 0-9 within 480 sheets, 6 reach 0 % (seeds 0, 1, 3, 4, 5, 7); without the fresh
+    lattice designs 5 did (1, 3, 6, 7, 8), and without the merge move as well only seed 1."""
     design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
     target = simulate(design, spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
-    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=15, seed=8))
+    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=15, seed=5))
     state = method.start(evaluator)
     while state.generation + 1 < 15:
         state = method.step(state, evaluator)
@@ -221,6 +258,8 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(surrogate="ridge")
     with pytest.raises(ValueError, match="designs must be"):
         MemeticConfig(designs=-1)
+    with pytest.raises(ValueError, match=r"lattice must be a share of the fresh designs in \[0, 1\]"):
+        MemeticConfig(lattice=1.5)
     assert MemeticConfig(population=4).elites == 4
 
 
