@@ -19,8 +19,9 @@ height error and a curvature error (``evaluate.curvature_errors``, weight ``curv
 some of the true fibers right bends the sheet rightly where they lie, which the height error, summing every
 fiber's miss over the whole disc, rewards less; the design reported is the one of least height error. When a
 trial's best has not improved for ``patience`` generations the pool restarts from fresh designs (the best so
-far is kept apart and reported); fresh designs come from three priors (the paper's uniform draw, rows and
-columns, and the guide on the flat sheet).
+far is kept apart and reported); fresh designs come from four priors (evenly spaced parallel chords along
+the principal directions of the target's best-fit quadric, a ``lattice`` share of them; the paper's uniform
+draw, rows and columns, and the guide on the flat sheet).
 
 From the second generation a linear surrogate of the settled heights screens the candidates (``screen``
 drawn per sheet simulated), picks the swaps and lays ``designs`` whole designs a generation from no fibers,
