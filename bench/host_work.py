@@ -18,6 +18,7 @@ import argparse
 import json
 import platform
 import time
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -33,11 +34,18 @@ SCALE = 2e-3  # metres of height per unit of bond curvature: the plate's fitted 
 SATURATION = 0.01  # metres: heights past about this grow more slowly, as the sheet's large deflections do
 
 
+@lru_cache(maxsize=2)
+def plate_weights(n: int) -> np.ndarray:
+    """(p, q): the stand-in's heights at the disc's q voxels per unit of the features, a top fiber curling the
+    sheet up and a bottom one down."""
+    basis = bend_basis(n)
+    basis = basis.reshape(-1, basis.shape[-1])
+    return np.concatenate([SCALE * basis, -SCALE * basis])
+
+
 def stand_in(genomes: np.ndarray, n: int) -> np.ndarray:
-    """Top heights (M, n, n), metres, of genomes (M, 2, k, 4): the plate's, a top fiber curling up and a
-    bottom one down, plus a term that saturates."""
-    basis = bend_basis(n).reshape(-1, bend_basis(n).shape[-1])
-    heights = bond_features(genomes, n) @ np.concatenate([SCALE * basis, -SCALE * basis])
+    """Top heights (M, n, n), metres, of genomes (M, 2, k, 4): the plate's, plus a term that saturates."""
+    heights = bond_features(genomes, n) @ plate_weights(n)
     return full_tops(heights + 0.3 * SATURATION * np.tanh(heights / SATURATION), n)
 
 
