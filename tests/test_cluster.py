@@ -39,11 +39,11 @@ def plain(tmp_path_factory):
     return out, compare(out, **GRID, progress=False)
 
 
-def kill_after(folder, generations: int, found: dict):
+def kill_after(folder, generations: int, found: dict, done: threading.Event):
     """SIGKILL the process running the cell in ``folder`` once it has checkpointed ``generations``
-    generations; record its pid and the timing rows it had written."""
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
+    generations; record its pid and the timing rows it had written. Gives up once ``done`` is set (the
+    comparison has returned), however slow a busy machine makes the cells."""
+    while not done.is_set():
         try:
             cell = json.loads((folder / "cell.json").read_text())
             timing = json.loads((folder / "timing.json").read_text())
@@ -63,11 +63,14 @@ def on_ray(tmp_path_factory, ray_session):
     it; then once more, with nothing left to do."""
     out = tmp_path_factory.mktemp("ray") / "cmp"
     victim = out / "saddle" / "ga" / "seed1"
-    killed = {}
-    watcher = threading.Thread(target=kill_after, args=(victim, 2, killed))
+    killed, done = {}, threading.Event()
+    watcher = threading.Thread(target=kill_after, args=(victim, 2, killed, done))
     watcher.start()
-    first = compare(out, **GRID, progress=False, ray=RayOptions(retries=0))
-    watcher.join()
+    try:
+        first = compare(out, **GRID, progress=False, ray=RayOptions(retries=0))
+    finally:
+        done.set()
+        watcher.join()
     state_after_kill = json.loads((victim / "cell.json").read_text())
     first_md = (out / "compare.md").read_text()
     second = compare(out, **GRID, progress=False, ray=RayOptions(retries=0))
