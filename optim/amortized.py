@@ -88,6 +88,43 @@ def library_path(policy_path) -> Path | None:
     return library if path.stem.startswith("model_seed") and library.exists() else None
 
 
+def library_errors(shapes: np.ndarray, targets, aligns) -> np.ndarray:
+    """(len(targets), 8, len(shapes)): Eq. 1 of every shape of the library (shapes (L, n, n), metres) in each of
+    the grid's 8 symmetries against each target (n, n), scored as ``simulation_error(image, target,
+    align=align)`` scores it. The image of a shape against a target scores as the shape against the target's
+    inverse image (the same voxels, and a plane maps to a plane), so the library is projected once per mask
+    and every (target, symmetry) pair is one row of an L1 distance matrix."""
+    import torch
+
+    from sim.metrics import plane_basis, remove_plane
+
+    from .imitation import symmetries
+
+    n = shapes.shape[-1]
+    src, _ = symmetries(n)
+    flat = shapes.reshape(len(shapes), -1)
+    out = np.empty((len(targets), 8, len(shapes)))
+    groups: dict = {}  # (mask, align) -> [(target index, symmetry, the target's inverse image)]
+    for e, (target, align) in enumerate(zip(targets, aligns)):
+        simulation_error(flat[:1].reshape(1, n, n), target, align=align)  # the target's own checks, and message
+        for sym in range(8):
+            image = np.empty(n * n)
+            image[src[sym]] = np.asarray(target, np.float64).ravel()
+            inside = np.isfinite(image)
+            groups.setdefault((inside.tobytes(), align), []).append((e, sym, image[inside], inside))
+    for (_, align), rows in groups.items():
+        inside = rows[0][3]
+        lib, wanted = flat[:, inside].astype(np.float64), np.stack([r[2] for r in rows])
+        if align == "plane":  # the plane of s - t is the plane of s less the plane of t: remove each once
+            basis = plane_basis(n, inside.reshape(n, n))
+            lib, wanted = remove_plane(lib, basis), remove_plane(wanted, basis)
+        dist = torch.cdist(torch.from_numpy(lib), torch.from_numpy(wanted), p=1).numpy()  # (L, rows)
+        denom = np.abs(wanted).sum(axis=1)
+        for k, (e, sym, *_) in enumerate(rows):
+            out[e, sym] = dist[:, k] / denom[k]
+    return out
+
+
 def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
     """For each env's target, (genomes (count, 2, k, 4), errors (count,)): the library's designs whose settled
     shapes score best against it, best first, scored as the env scores that target. Each design is also looked
@@ -101,13 +138,8 @@ def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.
     n = envs[0].target.shape[0]
     if shapes.shape[1:] != envs[0].target.shape or genomes.shape[2] != envs[0].k:
         raise PolicyError(f"{library}: its designs are for another sheet or fiber count than the policy's")
-    src, maps = symmetries(n)
-    flat = shapes.reshape(len(shapes), -1)
-    errors = np.empty((len(envs), 8, len(shapes)))
-    for s in range(8):
-        images = flat[:, src[s]].reshape(shapes.shape)
-        for e, env in enumerate(envs):
-            errors[e, s] = simulation_error(images, env.target, align=env.align)
+    _, maps = symmetries(n)
+    errors = library_errors(shapes, [env.target for env in envs], [env.align for env in envs])
     out = []
     for e in range(len(envs)):
         best = np.argsort(errors[e].ravel(), kind="stable")[:count]

@@ -388,7 +388,8 @@ def _demonstrations(out: Path, seed: int, k: int, spec: SheetSpec, relax: RelaxC
         targets, genomes = demonstrations(imitation.sheets, k, spec, relax, device, seed, imitation.min_relief,
                                           progress)
         tmp = demos.with_name(demos.stem + ".partial.npz")
-        np.savez_compressed(tmp, targets=targets, genomes=genomes)
+        # Uncompressed: design loads the library for every target, and inflating it took longer than the lookup.
+        np.savez(tmp, targets=targets, genomes=genomes)
         os.replace(tmp, demos)
     if not len(targets):
         raise ValueError(f"none of the {imitation.sheets} demonstration designs settled with enough relief; "

@@ -10,7 +10,16 @@ import torch
 
 import optim.rl as rl
 from envs.sb3 import SB3VecEnv
-from optim.amortized import design, held_out_report, library_path, mask_designs, nearest_designs, one_shot, refine
+from optim.amortized import (
+    design,
+    held_out_report,
+    library_errors,
+    library_path,
+    mask_designs,
+    nearest_designs,
+    one_shot,
+    refine,
+)
 from optim.evaluate import genome_to_pattern
 from optim.imitation import ImitationConfig, canonical, imitate, map_genomes, symmetries
 from optim.masks import MaskConfig
@@ -53,6 +62,31 @@ def demos():
     result = simulate([genome_to_pattern(g) for g in genomes], spec=TINY)
     assert result.converged.all()
     return result.top.astype(np.float32), genomes
+
+
+def test_the_library_scores_every_image_of_every_shape_as_simulation_error_does():
+    # The lookup scores a shape's image against a target as the shape against the target's inverse image;
+    # it must give what scoring every image itself gives, for both scorings and a mask the grid's symmetries
+    # do not keep (a target with a hole).
+    from sim.metrics import simulation_error
+
+    n = 11
+    rng = np.random.default_rng(3)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    disc = (i - 5) ** 2 + (j - 5) ** 2 <= 30
+    shapes = np.where(disc, rng.normal(size=(40, n, n)), np.nan).astype(np.float32)
+    holed = np.where(disc, rng.normal(size=(n, n)), np.nan)
+    holed[1:3, 4:7] = np.nan
+    targets = [np.where(disc, rng.normal(size=(n, n)), np.nan), holed, holed]
+    aligns = ["plane", "plane", None]
+    got = library_errors(shapes, targets, aligns)
+    src, _ = symmetries(n)
+    for e, (t, align) in enumerate(zip(targets, aligns)):
+        for s in range(8):
+            images = shapes.reshape(40, -1)[:, src[s]].reshape(40, n, n)
+            np.testing.assert_allclose(got[e, s], simulation_error(images, t, align=align), rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="the target is a plane"):
+        library_errors(shapes, [np.where(disc, 0.1 + 0.01 * i, np.nan)], ["plane"])
 
 
 def test_imitation_learns_a_demonstrated_design_from_its_shape(demos):
