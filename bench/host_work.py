@@ -10,6 +10,9 @@ the median and the spread of the host seconds per generation, and the search's e
 which a change that is meant to keep the search bit for bit must leave as it was.
 
     python bench/host_work.py --diameter 50 --population 48 --generations 20 --out /tmp/host
+
+With --trials T the run has T trials, and with --workers W their host work runs in W worker processes
+(``optim.trials``); the host time is then what the main process waits for, shipping the states included.
 """
 
 from __future__ import annotations
@@ -56,6 +59,8 @@ def main():
     ap.add_argument("--generations", type=int, default=20)
     ap.add_argument("--fibers", type=int, default=5, help="fibers per face")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--trials", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=1, help="processes for the trials' host work (1: none)")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     n = args.diameter
@@ -63,11 +68,11 @@ def main():
     hand = hand_saddle(n)
     target = stand_in(np.array([[hand.top, hand.bottom]]), n)[0]
     evaluator = Evaluator(target, spec, align="plane")
-    search = Memetic(MemeticConfig(population=args.population, generations=10**6, trials=1,
-                                   fibers_per_face=args.fibers, seed=args.seed))
+    search = Memetic(MemeticConfig(population=args.population, generations=10**6, trials=args.trials,
+                                   fibers_per_face=args.fibers, seed=args.seed), workers=args.workers)
     state = search.start_state(evaluator)
     host = []
-    converged = np.ones(args.population, bool)
+    converged = np.ones(args.population * args.trials, bool)
     for _ in range(args.generations):
         t0 = time.perf_counter()
         kids = search.propose(state, evaluator)
@@ -76,14 +81,17 @@ def main():
         t2 = time.perf_counter()
         search.absorb(state, evaluator.score(tops, converged[:len(kids)], ~converged[:len(kids)]), n)
         host.append(t1 - t0 + time.perf_counter() - t2)
+    search.close()
     result = {"machine": platform.processor() or platform.machine(), "args": {k: str(v) for k, v in vars(args).items()},
               "host_s_median": float(np.median(host)), "host_s_p10_p90": np.percentile(host, [10, 90]).tolist(),
               "host_s": host, "best_error": float(state.best_errors[0]), "sheets": int(state.evaluations),
-              "best_design": state.best_genomes[0].tolist()}
+              "best_design": state.best_genomes[0].tolist(), "best_errors": state.best_errors.tolist(),
+              "best_designs": state.best_genomes.tolist()}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "host_work.json").write_text(json.dumps(result, indent=1))
-    print(f"{n}-voxel sheet, population {args.population}: host {result['host_s_median']:.3f} s a generation "
-          f"(median of {args.generations}); best error {result['best_error']:.4%} after {result['sheets']} sheets")
+    print(f"{n}-voxel sheet, population {args.population}, {args.trials} trial(s), {args.workers} worker(s): host "
+          f"{result['host_s_median']:.3f} s a generation (median of {args.generations}); best errors "
+          f"{', '.join(f'{e:.4%}' for e in state.best_errors)} after {result['sheets']} sheets")
 
 
 if __name__ == "__main__":

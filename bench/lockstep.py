@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from optim import surrogate  # noqa: E402
 from optim.evaluate import Evaluator, genome_to_pattern  # noqa: E402
 from optim.memetic import Memetic  # noqa: E402
+from optim.trials import one_blas_thread  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
 
 
@@ -123,9 +124,6 @@ def call_all(groups: list, name: str, args: list | None = None) -> list:
     return [g.conn.recv() if isinstance(g, Remote) else getattr(g, name)(*a) for g, a in zip(groups, args)]
 
 
-BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
 def worker_count(requested: int, searches: int) -> int:
     """Worker processes for ``searches`` searches: ``requested`` (0 or 1: in-process), or with -1 the cores
     less two (the main process and the simulator keep theirs); never more than the searches."""
@@ -143,14 +141,5 @@ def start_groups(searches, workers, n, run_length=None) -> list:
         size = len(searches) // workers + (i < len(searches) % workers)
         shares.append(searches[at:at + size])
         at += size
-    # One BLAS thread per worker: the workers already take a core each.
-    threads = {k: os.environ.get(k) for k in BLAS_THREADS}
-    os.environ.update({k: "1" for k in BLAS_THREADS})
-    try:
+    with one_blas_thread():  # the workers already take a core each
         return [Remote(context, share, n, run_length) for share in shares]
-    finally:
-        for k, v in threads.items():
-            if v is None:
-                os.environ.pop(k)
-            else:
-                os.environ[k] = v

@@ -45,7 +45,7 @@ from sim.fibers import fiber_mask
 from sim.grid import disc_mask
 from sim.metrics import simulation_error
 
-from .evaluate import Evaluator
+from .evaluate import Evaluator, Scores
 from .ga import SearchConfig, kept_best, record_history, trial_rngs
 from .moves import (
     MOVES,
@@ -215,10 +215,16 @@ class MemeticState:
 class Memetic:
     name = "memetic"
 
-    def __init__(self, config: MemeticConfig, initial: np.ndarray | None = None):
+    def __init__(self, config: MemeticConfig, initial: np.ndarray | None = None, workers: int | None = None):
         """initial: designs (j, 2, k, 4) that every trial's first generation simulates before its fresh ones,
-        for example a learned policy's design to refine; j must not exceed the population."""
+        for example a learned policy's design to refine; j must not exceed the population. workers: processes
+        that run the trials' host work side by side (``optim.trials``; 1: none, in this process; None: one a
+        trial on a GPU, none on the CPU). The results do not depend on it."""
+        if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
+            raise ValueError(f"workers must be a positive integer (1: none) or None (automatic), got {workers!r}")
         self.config = config
+        self.workers = workers
+        self._pool = None
         self.initial = None
         if initial is not None:
             initial = np.asarray(initial, dtype=np.int64)
@@ -421,10 +427,33 @@ class Memetic:
         kids = self.propose(state, evaluator)
         return self.absorb(state, evaluator(kids), evaluator.spec.diameter_voxels)
 
+    def __getstate__(self):
+        return {**self.__dict__, "_pool": None}  # worker processes stay with the process that started them
+
+    def close(self):
+        """Stop the worker processes, if any (a later generation starts them again)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def _workers(self, evaluator: Evaluator):
+        from .trials import TrialWorkers, auto_workers
+
+        count = self.workers if self.workers is not None else auto_workers(self.config.trials, evaluator.device)
+        if min(count, self.config.trials) < 2:
+            return None
+        if self._pool is None:
+            self._pool = TrialWorkers(self.config, self.initial, evaluator, count)
+        return self._pool
+
     def propose(self, state: MemeticState, evaluator: Evaluator) -> np.ndarray:
         """The next generation's designs, (trials * population, 2, k, 4); ``absorb`` takes their scores.
         The split lets one simulator batch serve several searches (several targets, in a study)."""
         c, n = self.config, evaluator.spec.diameter_voxels
+        pool = self._workers(evaluator)
+        if pool is not None:
+            state.pending = pool
+            return np.concatenate(pool.propose(state))
         if state.data is None:
             state.data = [None] * c.trials
         state.pending = []
@@ -487,6 +516,11 @@ class Memetic:
     def absorb(self, state: MemeticState, scores, n: int) -> MemeticState:
         c = self.config
         made, state.pending = state.pending, None
+        if made is self._pool and made is not None:  # the trials' own work done in the worker processes
+            made.absorb(state, [Scores(*(getattr(scores, f)[t * c.population:(t + 1) * c.population]
+                                         for f in ("errors", "tops", "converged", "diverged")), scores.target)
+                                for t in range(c.trials)])
+            return self._finish(state, scores)
         if getattr(state, "changes", None) is None:  # a state from before combining had none
             state.changes = [None] * c.trials
         state.successes *= DECAY
@@ -517,6 +551,11 @@ class Memetic:
             if c.combine > 0 and state.changes[t] is not None:
                 # The pool is sorted, so its first design is the best, which the next generation combines on.
                 state.changes[t] = state.changes[t].rebase(state.pool[t][0]) if len(state.pool[t]) else None
+        return self._finish(state, scores)
+
+    def _finish(self, state: MemeticState, scores) -> MemeticState:
+        """The run's part of absorbing a generation, once every trial has taken its own."""
+        c = self.config
         state.generation += 1
         state.evaluations += len(scores.errors)
         record_history(state.history, state.generation, state.best_errors,

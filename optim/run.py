@@ -199,35 +199,39 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
         writer.add_scalar("time/simulator_s", row["sim_s"], generation)
         write_json(timing_path, timing)
 
-    started = time.perf_counter()
-    if resume:
-        state = load_checkpoint(checkpoint)
-        evaluator.evaluations = state.evaluations
-    else:
-        state = method.start(evaluator)
-        save_checkpoint(checkpoint, state)
-        log(state)
-        clock(state.generation, started)
-
-    def best_error():
-        return min(b["error"] for b in method.best(state))
-
-    def more():
-        if state.generation + 1 >= ga.generations:
-            return False
-        return budget is None or state.evaluations + ga.trials * method.new_per_generation <= budget
-
-    with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{label or method.name} generations",
-              unit="gen", disable=not progress) as bar:
-        bar.set_postfix(best=f"{best_error():.2%}")
-        while more():
-            started = time.perf_counter()
-            state = method.step(state, evaluator)
+    try:
+        started = time.perf_counter()
+        if resume:
+            state = load_checkpoint(checkpoint)
+            evaluator.evaluations = state.evaluations
+        else:
+            state = method.start(evaluator)
             save_checkpoint(checkpoint, state)
             log(state)
             clock(state.generation, started)
-            bar.update(1)
+
+        def best_error():
+            return min(b["error"] for b in method.best(state))
+
+        def more():
+            if state.generation + 1 >= ga.generations:
+                return False
+            return budget is None or state.evaluations + ga.trials * method.new_per_generation <= budget
+
+        with tqdm(total=ga.generations, initial=state.generation + 1, desc=f"{label or method.name} generations",
+                  unit="gen", disable=not progress) as bar:
             bar.set_postfix(best=f"{best_error():.2%}")
+            while more():
+                started = time.perf_counter()
+                state = method.step(state, evaluator)
+                save_checkpoint(checkpoint, state)
+                log(state)
+                clock(state.generation, started)
+                bar.update(1)
+                bar.set_postfix(best=f"{best_error():.2%}")
+    finally:
+        if hasattr(method, "close"):  # worker processes, if the method started any
+            method.close()
     writer.close()
     summary = write_results(out, state, target_map, spec, ga, method, align)
     write_json(out / "status.json", {"state": "complete", "generations": ga.generations})

@@ -215,6 +215,69 @@ def test_trials_are_independent(axis_target):
     assert [r["best_error"] for r in alone.history] == [r["best_error"] for r in side.history if r["trial"] == 0]
 
 
+def test_trials_in_worker_processes_end_exactly_as_in_one(axis_target, tmp_path):
+    """Three trials over two workers, swaps and combinations on, against the same run in one process; then
+    a run checkpointed after two generations and resumed by a new search (whose workers take the state
+    from the checkpoint) against one never stopped."""
+    import pickle
+
+    from optim.trials import TrialError, auto_workers
+
+    def search(workers):
+        return Memetic(MemeticConfig(fibers_per_face=3, trials=3, seed=4, population=8, generations=10**6),
+                       workers=workers)
+
+    def steps(method, state, evaluator, count):
+        for _ in range(count):
+            state = method.step(state, evaluator)
+        return state
+
+    from scipy.ndimage import gaussian_filter
+
+    class Blur(Evaluator):
+        """Sheets at no cost (a blur of the fiber masks): the test is of the bookkeeping, not the physics."""
+
+        def __call__(self, genomes):
+            n = self.spec.diameter_voxels
+            tops = np.stack([0.01 * gaussian_filter(p.mask("top", n) - p.mask("bottom", n).astype(float), 2)
+                             for p in map(genome_to_pattern, genomes)])
+            tops[:, ~np.isfinite(self.target)] = np.nan
+            self.evaluations += len(genomes)
+            ok = np.ones(len(genomes), bool)
+            return self.score(tops, ok, ~ok)
+
+    evaluator = Blur(axis_target, TINY)
+    serial = search(1)
+    one = steps(serial, serial.start(evaluator), evaluator, 4)
+    parallel = search(2)
+    try:
+        state = steps(parallel, parallel.start(evaluator), evaluator, 1)
+        saved = pickle.dumps(state)  # what a checkpoint holds
+        split = steps(parallel, state, evaluator, 3)
+        assert len(parallel._pool.processes) == 2
+        parallel._pool.processes[0].kill()
+        parallel._pool.processes[0].join()
+        with pytest.raises(TrialError, match=r"trials \[0, 1\] died"):
+            parallel.step(split, evaluator)
+    finally:
+        parallel.close()
+    assert split.history == one.history and split.evaluations == one.evaluations == 5 * 3 * 8
+    np.testing.assert_array_equal(split.best_genomes, one.best_genomes)
+    for t in range(3):
+        np.testing.assert_array_equal(split.pool[t], one.pool[t])
+        assert split.memo[t] == one.memo[t]
+    again = search(2)
+    try:
+        resumed = steps(again, pickle.loads(saved), evaluator, 3)
+    finally:
+        again.close()
+    assert resumed.history == one.history
+    np.testing.assert_array_equal(resumed.best_genomes, one.best_genomes)
+    assert auto_workers(3, "cpu") == 1 and auto_workers(1, "cuda") == 1 and auto_workers(3, "cuda") >= 1
+    with pytest.raises(ValueError, match="workers must be"):
+        Memetic(MemeticConfig(), workers=0)
+
+
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
     design itself (under 1 %). With the default search seed 5 reaches it at 240 sheets. Other seeds settle
