@@ -278,6 +278,17 @@ def test_trials_in_worker_processes_end_exactly_as_in_one(axis_target, tmp_path)
         Memetic(MemeticConfig(), workers=0)
 
 
+def test_evolve_with_worker_processes_ends_as_without_and_stops_them(tmp_path):
+    from optim.run import evolve
+
+    config = MemeticConfig(fibers_per_face=2, trials=2, population=4, generations=2, seed=1)
+    plain = evolve(tmp_path / "plain", "saddle", Memetic(config, workers=1), TINY, progress=False)
+    method = Memetic(config, workers=2)
+    split = evolve(tmp_path / "split", "saddle", method, TINY, progress=False)
+    assert split["designs"] == plain["designs"] and split["evaluations"] == plain["evaluations"] == 16
+    assert method._pool is None  # evolve closed the workers
+
+
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
     design itself (under 1 %). With the default search seed 5 reaches it at 240 sheets. Other seeds settle
