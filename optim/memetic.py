@@ -81,6 +81,8 @@ FLOOR = 0.02  # no move's probability falls below this share
 # Screening: the surrogate learns from each trial's latest MEMORY sheets; EXPLORE of each generation is drawn
 # from the candidates it ranks low, so its blind spots still get simulated.
 MEMORY = 384
+# A state's ``pending`` while the proposed generation's bookkeeping is in the worker processes.
+IN_WORKERS = "in workers"
 EXPLORE = 0.25
 # Candidate kinds: drawn by the moves, swaps chosen by the surrogate, combinations of simulated changes.
 MOVED, SWAPPED, COMBINED = 0, 1, 2
@@ -207,7 +209,7 @@ class MemeticState:
     history: list
     memo: list
     evaluations: int
-    pending: list | None = None  # a proposed generation's (kids, parents, moves, features) per trial
+    pending: list | str | None = None  # per trial (kids, parents, moves, features) of a proposal, or IN_WORKERS
     data: list | None = None  # per trial: the surrogate's (features float16 (m, p), disc heights float32 (m, q))
     changes: list | None = None  # per trial: the best design's simulated one-fiber ``Changes``, or None
 
@@ -452,7 +454,7 @@ class Memetic:
         c, n = self.config, evaluator.spec.diameter_voxels
         pool = self._workers(evaluator)
         if pool is not None:
-            state.pending = pool
+            state.pending = IN_WORKERS
             return np.concatenate(pool.propose(state))
         if state.data is None:
             state.data = [None] * c.trials
@@ -516,8 +518,8 @@ class Memetic:
     def absorb(self, state: MemeticState, scores, n: int) -> MemeticState:
         c = self.config
         made, state.pending = state.pending, None
-        if made is self._pool and made is not None:  # the trials' own work done in the worker processes
-            made.absorb(state, [Scores(*(getattr(scores, f)[t * c.population:(t + 1) * c.population]
+        if made == IN_WORKERS:  # the trials' own work is done in the worker processes
+            self._pool.absorb(state, [Scores(*(getattr(scores, f)[t * c.population:(t + 1) * c.population]
                                          for f in ("errors", "tops", "converged", "diverged")), scores.target)
                                 for t in range(c.trials)])
             return self._finish(state, scores)
