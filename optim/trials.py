@@ -16,6 +16,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import traceback
+import weakref
 from contextlib import contextmanager
 from dataclasses import replace
 
@@ -131,7 +132,7 @@ class TrialWorkers:
                 process.start()
                 self.conns.append(mine)
                 self.processes.append(process)
-        self.synced = None  # (id of the state, its generation) the workers hold
+        self.synced = (None, None)  # (a weak reference to the state the workers hold, its generation)
 
     def _died(self, i: int) -> TrialError:
         process = self.processes[i]
@@ -157,7 +158,8 @@ class TrialWorkers:
 
     def propose(self, state) -> list[np.ndarray]:
         """Each trial's children, in trial order; the workers first take the state if it is not theirs."""
-        if self.synced != (id(state), state.generation):
+        held, generation = self.synced
+        if held is None or held() is not state or generation != state.generation:
             self._ask("load", [[trial_state(state, t) for t in share] for share in self.shares])
         return [kids for answer in self._ask("propose", [()] * len(self.shares)) for kids in answer]
 
@@ -170,7 +172,7 @@ class TrialWorkers:
         for share, subs in zip(self.shares, self._ask("absorb", args)):
             for t, sub in zip(share, subs):
                 put_trial(state, t, sub)
-        self.synced = (id(state), state.generation + 1)
+        self.synced = (weakref.ref(state), state.generation + 1)  # the caller's _finish counts the generation
 
     def close(self):
         for conn in self.conns:
