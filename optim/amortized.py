@@ -104,23 +104,23 @@ def library_errors(shapes: np.ndarray, targets, aligns) -> np.ndarray:
     src, _ = symmetries(n)
     flat = shapes.reshape(len(shapes), -1)
     out = np.empty((len(targets), 8, len(shapes)))
-    groups: dict = {}  # (mask, align) -> [(target index, symmetry, the target's inverse image)]
+    groups: dict = {}  # (mask bytes, align) -> (mask, [(target index, symmetry, the target's inverse image)])
     for e, (target, align) in enumerate(zip(targets, aligns)):
         simulation_error(flat[:1].reshape(1, n, n), target, align=align)  # the target's own checks, and message
+        values = np.asarray(target, np.float64).ravel()
         for sym in range(8):
             image = np.empty(n * n)
-            image[src[sym]] = np.asarray(target, np.float64).ravel()
+            image[src[sym]] = values
             inside = np.isfinite(image)
-            groups.setdefault((inside.tobytes(), align), []).append((e, sym, image[inside], inside))
-    for (_, align), rows in groups.items():
-        inside = rows[0][3]
+            groups.setdefault((inside.tobytes(), align), (inside, []))[1].append((e, sym, image[inside]))
+    for (_, align), (inside, rows) in groups.items():
         lib, wanted = flat[:, inside].astype(np.float64), np.stack([r[2] for r in rows])
         if align == "plane":  # the plane of s - t is the plane of s less the plane of t: remove each once
             basis = plane_basis(n, inside.reshape(n, n))
             lib, wanted = remove_plane(lib, basis), remove_plane(wanted, basis)
         dist = torch.cdist(torch.from_numpy(lib), torch.from_numpy(wanted), p=1).numpy()  # (L, rows)
         denom = np.abs(wanted).sum(axis=1)
-        for k, (e, sym, *_) in enumerate(rows):
+        for k, (e, sym, _) in enumerate(rows):
             out[e, sym] = dist[:, k] / denom[k]
     return out
 

@@ -69,6 +69,11 @@ class Scores:
     diverged: np.ndarray
     target: np.ndarray | None = None
 
+    def part(self, start: int, stop: int) -> Scores:
+        """The scores of sheets start..stop - 1 (one trial's share of a batch)."""
+        return Scores(self.errors[start:stop], self.tops[start:stop], self.converged[start:stop],
+                      self.diverged[start:stop], self.target)
+
     def curvature(self) -> np.ndarray:
         """(M,): ``curvature_errors`` of the tops, inf for a sheet that diverged; computed on request, since
         only a search that ranks by curvature needs it."""

@@ -45,7 +45,7 @@ from sim.fibers import fiber_mask
 from sim.grid import disc_mask
 from sim.metrics import simulation_error
 
-from .evaluate import Evaluator, Scores
+from .evaluate import Evaluator
 from .ga import SearchConfig, kept_best, record_history, trial_rngs
 from .moves import (
     MOVES,
@@ -519,9 +519,7 @@ class Memetic:
         c = self.config
         made, state.pending = state.pending, None
         if made == IN_WORKERS:  # the trials' own work is done in the worker processes
-            self._pool.absorb(state, [Scores(*(getattr(scores, f)[t * c.population:(t + 1) * c.population]
-                                         for f in ("errors", "tops", "converged", "diverged")), scores.target)
-                                for t in range(c.trials)])
+            self._pool.absorb(state, [scores.part(t * c.population, (t + 1) * c.population) for t in range(c.trials)])
             return self._finish(state, scores)
         if getattr(state, "changes", None) is None:  # a state from before combining had none
             state.changes = [None] * c.trials
