@@ -137,7 +137,9 @@ class TrialWorkers:
     def _died(self, i: int) -> TrialError:
         process = self.processes[i]
         process.join(timeout=1)
-        return TrialError(f"the worker process of trials {self.shares[i]} died (exit code {process.exitcode})")
+        return TrialError(f"the worker process of trials {self.shares[i]} died (exit code {process.exitcode}); its "
+                          "error is on stderr above. The workers are spawned, so they import the script that started "
+                          "the run: a script must start it under `if __name__ == \"__main__\":`")
 
     def _ask(self, name: str, args: list) -> list:
         for i, (conn, arg) in enumerate(zip(self.conns, args)):

@@ -257,7 +257,7 @@ def test_trials_in_worker_processes_end_exactly_as_in_one(axis_target, tmp_path)
         assert len(parallel._pool.processes) == 2
         parallel._pool.processes[0].kill()
         parallel._pool.processes[0].join()
-        with pytest.raises(TrialError, match=r"trials \[0, 1\] died"):
+        with pytest.raises(TrialError, match=r"trials \[0, 1\] died .*if __name__ == \"__main__\":"):
             parallel.step(split, evaluator)
     finally:
         parallel.close()
