@@ -213,3 +213,31 @@ def test_ngopt_without_nevergrad_says_how_to_install_it(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 2 and 'pip install -e ".[ngopt]"' in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_cmaes_restarts_once_its_candidates_round_onto_simulated_designs(known_target):
+    """A step size far below a voxel rounds every candidate onto one design: without restarts the trial
+    stops finding new sheets; with them it draws a fresh mean each time, and is still seeded and resumable."""
+    import pickle
+
+    evaluator = Evaluator(known_target, TINY)
+
+    def run(restart_below, steps, state=None, method=None):
+        method = method or CMAES(CMAConfig(fibers_per_face=2, population=6, generations=10, seed=4,
+                                           sigma0_fraction=0.002, restart_below=restart_below))
+        state = state or method.start(evaluator)
+        for _ in range(steps):
+            state = method.step(state, evaluator)
+        return method, state
+
+    _, stuck = run(0.0, 5)
+    assert stuck.evaluations <= 6 + 5 and stuck.restarts == [[]]  # after the first, at most one new a generation
+    method, state = run(0.25, 2)
+    saved = pickle.dumps(state)
+    _, restarted = run(0.25, 3, state, method)
+    assert restarted.evaluations >= 4 * 6 and len(restarted.restarts[0]) >= 3
+    _, resumed = run(0.25, 3, pickle.loads(saved), CMAES(method.config))
+    assert resumed.history == restarted.history and resumed.restarts == restarted.restarts
+    np.testing.assert_array_equal(resumed.best_genomes, restarted.best_genomes)
+    with pytest.raises(ValueError, match="restart_below"):
+        CMAConfig(restart_below=1.0)
