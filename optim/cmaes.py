@@ -19,7 +19,7 @@ import cma
 import numpy as np
 
 from .evaluate import Evaluator
-from .ga import SearchConfig, _key, evaluate_new, finish_generation, kept_best, trial_rngs
+from .ga import SearchConfig, evaluate_new, finish_generation, kept_best, trial_rngs
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -95,8 +95,9 @@ class CMAES:
         c, n = self.config, evaluator.spec.diameter_voxels
         xs = [np.array(es.ask()) for es in state.strategies]
         genomes = [to_genomes(x, c.fibers_per_face, n) for x in xs]
-        fresh = [len({_key(g) for g in genomes[t]} - state.memo[t].keys()) for t in range(len(genomes))]
+        known = [len(memo) for memo in state.memo]
         errors, tops, new = evaluate_new(state.memo, genomes, evaluator, n)
+        fresh = [len(memo) - k for memo, k in zip(state.memo, known)]  # each new design enters its trial's memo once
         if state.restarts is None:
             state.restarts = [[] for _ in state.strategies]
         for t, es in enumerate(state.strategies):
