@@ -27,6 +27,29 @@ from sim.grid import disc_mask
 POLICY_NETS = ("cnn", "mlp")
 
 
+def pool_matrix(side: int, size: int) -> np.ndarray:
+    """(size, side): row i averages the cells floor(i side / size) .. ceil((i + 1) side / size) - 1, the
+    windows of an adaptive average pool."""
+    matrix = np.zeros((size, side), np.float32)
+    for i in range(size):
+        start, end = (i * side) // size, -((-(i + 1) * side) // size)
+        matrix[i, start:end] = 1.0 / (end - start)
+    return matrix
+
+
+class AreaPool(nn.Module):
+    """nn.AdaptiveAvgPool2d(size) on (batch, channels, side, side) as two fixed matrix products. torch's own
+    pool has no deterministic backward on CUDA, so a seeded policy trained on a GPU came out different on
+    every run; matrix products repeat."""
+
+    def __init__(self, side: int, size: int):
+        super().__init__()
+        self.register_buffer("matrix", th.as_tensor(pool_matrix(side, size)), persistent=False)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return th.einsum("is,bcst,jt->bcij", self.matrix, x, self.matrix)
+
+
 class GridCNN(BaseFeaturesExtractor):
     """Features (batch, features_dim) from FiberSheet-v0's Dict observation.
 
@@ -52,7 +75,7 @@ class GridCNN(BaseFeaturesExtractor):
         self.cnn = nn.Sequential(*layers)
         with th.no_grad():
             side = self.cnn(th.zeros(1, 6, n, n)).shape[-1]
-        self.pool = nn.Sequential(*([nn.AdaptiveAvgPool2d(6)] if side > 6 else []), nn.Flatten())
+        self.pool = nn.Sequential(*([AreaPool(side, 6)] if side > 6 else []), nn.Flatten())
         remaining = observation_space["remaining"].n
         self.head = nn.Sequential(nn.Linear(width * min(side, 6) ** 2 + remaining, features_dim), nn.ReLU())
 

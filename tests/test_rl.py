@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import optim.rl as rl
-from optim.policy import GridCNN, load_policy
+from optim.policy import AreaPool, GridCNN, load_policy
 from optim.rl import RLConfig, train
 from sim import SheetSpec
 
@@ -157,3 +157,11 @@ def test_a_policy_for_another_sheet_is_a_clear_error(policy, tmp_path, capsys):
     (wrong / "model_seed0.card.json").write_text(json.dumps({**card, "diameter_voxels": 25}))
     assert main(["design", "--policy", str(wrong / "model_seed0.zip"), "--target", "saddle"]) == 2
     assert "trained for another sheet" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("side", [7, 8, 13, 25])
+def test_area_pool_is_the_adaptive_average_pool(side):
+    x = torch.randn(3, 4, side, side, dtype=torch.float32)
+    ours, torchs = AreaPool(side, 6)(x), torch.nn.AdaptiveAvgPool2d(6)(x)
+    assert ours.shape == torchs.shape == (3, 4, 6, 6)
+    assert torch.allclose(ours, torchs, atol=1e-6)
