@@ -12,7 +12,9 @@ differs from the best in one fiber is kept as the exact change it made to the he
 fibers apart often add up to within about a tenth (fibers side by side interact more), so a ``combine``
 share of each generation is the best design with the sets of two to four kept changes whose summed effect is
 predicted closest to the target (a change that alone makes things worse often completes another, which no
-single move finds). The pool holds one design per niche: a design that shares most of its fiber voxels with
+single move finds), and a ``relay`` share is the best design with one face laid again, as a lattice or as
+another pool design's face (a face that makes up for the other face's misses is a basin that no change of a
+few fibers leaves). The pool holds one design per niche: a design that shares most of its fiber voxels with
 a better one is left out, so the moves work on several basins at once while the polish and the combinations
 work on the best. The pool, the polish and the moves' successes rank sheets by the geometric mean of the
 height error and a curvature error (``evaluate.curvature_errors``, weight ``curvature``): a design that has
@@ -111,8 +113,10 @@ class MemeticConfig(SearchConfig):
     restarts); lattice: the share of the fresh designs (the first generation's, and those of a restart) that
     are evenly spaced parallel chords on each face, along the directions the target's curvature asks of
     each face (``moves.lattice_design``; the rest are drawn as the paper draws them, from the row/column
-    prior and along the target's curvature, a third each). The design reported is always the one with the
-    least error."""
+    prior and along the target's curvature, a third each); relay: the share of the candidates that are the
+    best design with one face laid again, as a lattice or as another pool design's face (``_relay``), so
+    that a face which only makes up for the other face's misses can be replaced whole. The design reported
+    is always the one with the least error."""
 
     population: int = 48
     generations: int = 50
@@ -127,6 +131,7 @@ class MemeticConfig(SearchConfig):
     surrogate: str = "blend"
     designs: int = 4
     lattice: float = 0.25
+    relay: float = 0.0625
 
     def __post_init__(self):
         super().__post_init__()
@@ -158,6 +163,10 @@ class MemeticConfig(SearchConfig):
         if not 0 <= self.combine <= 1 - self.polish - self.swap:
             raise ValueError(f"combine must be a fraction in [0, 1 - polish - swap] ({1 - self.polish - self.swap:g}), "
                              f"got {self.combine!r} (polish, swap and combine are shares of one generation)")
+        left = 1 - self.polish - self.swap - self.combine
+        if not (isinstance(self.relay, (int, float)) and 0 <= self.relay <= left + 1e-12):
+            raise ValueError(f"relay must be a fraction in [0, 1 - polish - swap - combine] ({left:g}), got "
+                             f"{self.relay!r} (polish, swap, combine and relay are shares of one generation)")
 
 
 def design_key(genome: np.ndarray, n: int) -> bytes:
@@ -264,6 +273,21 @@ class Memetic:
             return rng.integers(0, n, size=(2, k, 4))
         return prior_design(rng, k, n) if u < 2 / 3 else guided_design(rng, flat, k, n)
 
+    def _relay(self, rng, pool, best, quadric: Quadric, n):
+        """The best design with one face laid again, half the time as evenly spaced parallel chords
+        (``lattice_design``) and half the time as another pool design's face. A face whose fibers make up for
+        the other face's misses holds the search in a basin that no change of one or a few fibers leaves: on
+        the saddle a design at 0.85 % has the hand design's rows on top, and every step of the way to its
+        columns below is uphill until the last."""
+        child = pool[best].copy()
+        face = int(rng.integers(0, 2))
+        others = [i for i in range(len(pool)) if i != best]
+        if others and rng.random() < 0.5:
+            child[face] = pool[others[int(rng.integers(0, len(others)))]][face]
+        else:
+            child[face] = lattice_design(rng, quadric, self.config.fibers_per_face, n)[face]
+        return child
+
     def _children(self, t, state, evaluator, count, model=None):
         """count new designs for trial t and, for each, its parent (-1: fresh) and the moves used; ``model``,
         the trial's surrogate, proposes the swaps."""
@@ -308,6 +332,11 @@ class Memetic:
                 if len(kids) >= polish:
                     break
                 take(child, best, [])
+            relays = len(kids) + int(c.relay * count)
+            for _ in range(4 * (relays - len(kids))):
+                if len(kids) >= relays:
+                    break
+                take(self._relay(rng, pool, best, quadric, n), best, [])
         catalog = None
         if model is not None and (c.designs or (c.swap > 0 and len(pool))):
             catalog = self._catalog(rng, evaluator, model)  # one a generation: its effects cost the most

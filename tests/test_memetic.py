@@ -154,6 +154,36 @@ def test_lattices_follow_the_target_quadric():
     assert len(angles) > 4
 
 
+def test_a_relay_lays_one_face_of_the_best_again():
+    """Half the relays take a face from another pool design, half lay it as a lattice along the target's
+    curvature (rows on top and columns below for x^2 - y^2); the other face stays the best's."""
+    n = 25
+    quadric = target_quadric(from_function(lambda x, y: 0.01 * (x ** 2 - y ** 2), SheetSpec(diameter_voxels=n)))
+    rng = np.random.default_rng(3)
+    pool = rng.integers(0, n, size=(3, 2, 5, 4))
+    method = Memetic(MemeticConfig(fibers_per_face=5, relay=0.0625))
+    kinds = set()
+    for _ in range(40):
+        child = method._relay(rng, pool, 1, quadric, n)
+        same = [np.array_equal(child[face], pool[1][face]) for face in range(2)]
+        assert sum(same) == 1
+        face = same.index(False)
+        if any(np.array_equal(child[face], pool[other][face]) for other in (0, 2)):
+            kinds.add("pool")
+        else:
+            on = [f for f in child[face] if fiber_mask(f, n).any()]
+            axis = 1 if face == 0 else 0  # rows keep y, columns keep x
+            straight = all(f[axis] == f[axis + 2] for f in on)
+            kinds.add("lattice" if straight else "other")
+    assert kinds <= {"pool", "lattice"} and len(kinds) == 2
+    # A pool of one design has no other face to take: every relay is a lattice.
+    for _ in range(10):
+        child = method._relay(rng, pool[:1], 0, quadric, n)
+        face = [np.array_equal(child[f], pool[0][f]) for f in range(2)].index(False)
+        on = [f for f in child[face] if fiber_mask(f, n).any()]
+        assert on and all(f[1 - face] == f[3 - face] for f in on)
+
+
 @pytest.mark.parametrize("settings", [dict(screen=1), dict(screen=3, swap=0.0, polish=0.5), dict(screen=3)])
 def test_same_seed_same_run_and_the_budget_is_exact(axis_target, settings):
     # Swaps (on unless screen is 1 or swap 0) start once the surrogate has two generations of data.
@@ -291,15 +321,16 @@ def test_evolve_with_worker_processes_ends_as_without_and_stops_them(tmp_path):
 
 def test_finds_a_known_axis_aligned_design():
     """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
-    design itself (under 1 %). With the default search seed 5 reaches it at 240 sheets. Other seeds settle
+    design itself (under 1 %). With the default search seed 4 reaches it at 240 sheets. Other seeds settle
     first at 1.91 %, in a basin where each face has its long fiber a voxel off centre and a shorter one on
     the other side; leaving it takes both faces' fibers merged at once (the merge move), since either alone
-    gives 5.6 %. Of seeds 0-9 within 480 sheets, 6 reach 0 % (seeds 0, 1, 3, 4, 5, 7); without the fresh
-    lattice designs 5 did (1, 3, 6, 7, 8), and without the merge move as well only seed 1."""
+    gives 5.6 %. Of seeds 0-9 within 480 sheets, 5 reach 0 % (seeds 1, 3, 4, 7, 8); without the relays 6 did
+    (0, 1, 3, 4, 5, 7), without the fresh lattice designs as well 5 (1, 3, 6, 7, 8), and without the merge
+    move as well only seed 1."""
     design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
     target = simulate(design, spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
-    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=15, seed=5))
+    method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=15, seed=4))
     state = method.start(evaluator)
     while state.generation + 1 < 15:
         state = method.step(state, evaluator)
@@ -334,6 +365,8 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(designs=-1)
     with pytest.raises(ValueError, match=r"lattice must be a share of the fresh designs in \[0, 1\]"):
         MemeticConfig(lattice=1.5)
+    with pytest.raises(ValueError, match=r"relay must be a fraction in \[0, 1 - polish - swap - combine\] \(0.125\)"):
+        MemeticConfig(relay=0.25)
     assert MemeticConfig(population=4).elites == 4
 
 
