@@ -172,8 +172,7 @@ def test_a_relay_lays_one_face_of_the_best_again():
             kinds.add("pool")
         else:
             on = [f for f in child[face] if fiber_mask(f, n).any()]
-            axis = 1 if face == 0 else 0  # rows keep y, columns keep x
-            straight = all(f[axis] == f[axis + 2] for f in on)
+            straight = all(f[1 - face] == f[3 - face] for f in on)  # rows keep y, columns keep x
             kinds.add("lattice" if straight else "other")
     assert kinds <= {"pool", "lattice"} and len(kinds) == 2
     # A pool of one design has no other face to take: every relay is a lattice.
