@@ -7,9 +7,11 @@ the problem's structure: they snap a fiber onto a row or a column, extend it to 
 move it to the other face, recombine two pool designs, and three more are steered by the curvature the
 target still lacks (``curvature_need``: where a fiber is missing, on which face and along which direction,
 or which fiber works against it); the guide also decides which fiber the other moves change. A ``polish``
-share of every generation tries the best design's untried one-voxel neighbours. Every simulated child that
-differs from the best in one fiber is kept as the exact change it made to the heights; such changes to
-fibers apart often add up to within about a tenth (fibers side by side interact more), so a ``combine``
+share of every generation tries the best design's untried one-voxel neighbours (after, if ``shift`` is set,
+up to that share of it of whole-face moves: a face's fibers moved together by a voxel, or spread or drawn
+together). Every simulated child that differs from the best in one fiber is kept as the exact change it
+made to the heights; such changes to fibers apart often add up to within about a tenth (fibers side by side
+interact more), so a ``combine``
 share of each generation is the best design with the sets of two to four kept changes whose summed effect is
 predicted closest to the target (a change that alone makes things worse often completes another, which no
 single move finds), and a ``relay`` share is the best design with one face laid again, as a lattice or as
@@ -56,6 +58,7 @@ from .moves import (
     apply_move,
     changed_slot,
     curvature_need,
+    face_moves,
     guided_design,
     inert_fiber,
     lattice_design,
@@ -115,8 +118,11 @@ class MemeticConfig(SearchConfig):
     each face (``moves.lattice_design``; the rest are drawn as the paper draws them, from the row/column
     prior and along the target's curvature, a third each); relay: the share of the candidates that are the
     best design with one face laid again, as a lattice or as another pool design's face (``_relay``), so
-    that a face which only makes up for the other face's misses can be replaced whole. The design reported
-    is always the one with the least error."""
+    that a face which only makes up for the other face's misses can be replaced whole; shift: the share of
+    the polish that goes first to the best design's untried whole-face moves (``moves.face_moves``: a
+    face's fibers moved together by a voxel, or spread or drawn together), the rest to its one-voxel
+    neighbours (0, the default: none; measured on small sheets, mixed, so not on by default). The design
+    reported is always the one with the least error."""
 
     population: int = 48
     generations: int = 50
@@ -132,6 +138,7 @@ class MemeticConfig(SearchConfig):
     designs: int = 4
     lattice: float = 0.25
     relay: float = 0.0625
+    shift: float = 0.0
 
     def __post_init__(self):
         super().__post_init__()
@@ -163,6 +170,8 @@ class MemeticConfig(SearchConfig):
         if not 0 <= self.combine <= 1 - self.polish - self.swap:
             raise ValueError(f"combine must be a fraction in [0, 1 - polish - swap] ({1 - self.polish - self.swap:g}), "
                              f"got {self.combine!r} (polish, swap and combine are shares of one generation)")
+        if not (isinstance(self.shift, (int, float)) and 0 <= self.shift <= 1):
+            raise ValueError(f"shift must be a share of the polish in [0, 1] (0: none), got {self.shift!r}")
         left = 1 - self.polish - self.swap - self.combine
         if not (isinstance(self.relay, (int, float)) and 0 <= self.relay <= left + 1e-12):
             raise ValueError(f"relay must be a fraction in [0, 1 - polish - swap - combine] ({left:g}), got "
@@ -322,6 +331,11 @@ class Memetic:
                 self._combine(t, state, evaluator, best, int(c.combine * c.population), take)
             # The best's untried one-voxel neighbours, in a random order, fill the polish share.
             polish = len(kids) + int(c.polish * count)
+            shifts = len(kids) + int(c.shift * c.polish * count)
+            for child in face_moves(pool[best], n) if c.shift > 0 else ():
+                if len(kids) >= shifts:
+                    break
+                take(child, best, [])
             near = neighbours(pool[best], n)
             near = near[rng.permutation(len(near))]
             changes = self._kept_changes(state, t, best)

@@ -382,6 +382,42 @@ def neighbours(genome: np.ndarray, n: int) -> np.ndarray:
     return np.stack(out)
 
 
+def face_moves(genome: np.ndarray, n: int) -> np.ndarray:
+    """Every whole-face move of ``genome`` (2, k, 4): the fibers of one face that lie on the disc all moved
+    by one voxel in one of 8 directions, or spread apart and drawn together, each moved one voxel per place
+    from a middle fiber, across the face's mean direction (evenly spaced parallel chords stay evenly spaced,
+    a voxel wider or narrower); (M, 2, k, 4), clipped to the grid, none the same as ``genome``. A face
+    whose fibers make up for each other's misses can be uphill to change a fiber at a time and downhill to
+    change at once."""
+    steps = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if a or b]
+    out = []
+    for face in range(2):
+        on = np.array([s for s in range(genome.shape[1]) if fiber_mask(genome[face, s], n).any()], np.int64)
+        if not len(on):
+            continue
+        for a, b in steps:
+            child = genome.copy()
+            child[face, on] = np.clip(child[face, on] + [a, b, a, b], 0, n - 1)
+            out.append(child)
+        fibers = genome[face, on].astype(float)
+        d = fibers[:, 2:] - fibers[:, :2]
+        d *= np.where(d @ d[np.argmax(np.abs(d).sum(1))] < 0, -1.0, 1.0)[:, None]  # one way round
+        u = d.sum(axis=0)
+        if len(on) < 2 or not np.linalg.norm(u) > 0:
+            continue
+        normal = np.array([-u[1], u[0]]) / np.linalg.norm(u)
+        # Places counted from a middle fiber, so that spacings change by one voxel each, whatever the count.
+        place = np.argsort(np.argsort((fibers[:, :2] + fibers[:, 2:]) @ normal, kind="stable"), kind="stable")
+        place = place - (len(on) - 1) // 2
+        for sign in (1, -1):
+            step = np.rint(sign * place[:, None] * normal[None]).astype(np.int64)
+            child = genome.copy()
+            child[face, on] = np.clip(child[face, on] + np.concatenate([step, step], axis=1), 0, n - 1)
+            out.append(child)
+    out = [child for child in out if np.any(child != genome)]  # a move the grid's edge clipped away
+    return np.stack(out) if out else np.zeros((0, *genome.shape), np.int64)
+
+
 def changed_slot(child: np.ndarray, parent: np.ndarray) -> tuple[int, int] | None:
     """(face, slot) of the one fiber in which ``child`` differs from ``parent`` (2, k, 4), or None."""
     differ = np.argwhere(np.any(child != parent, axis=-1))

@@ -11,6 +11,7 @@ from optim.moves import (
     apply_move,
     curvature_need,
     extend_to_rim,
+    face_moves,
     lattice_design,
     merge_nearest,
     merged,
@@ -112,6 +113,54 @@ def test_neighbours_are_every_one_voxel_change_of_one_fiber():
     assert diff.max() == 1 and (diff.sum(axis=1) > 0).all()
     # Each changes one fiber only.
     assert all((np.abs(c - genome).sum(axis=-1) > 0).sum() == 1 for c in near)
+
+
+def test_face_moves_move_a_face_whole_and_keep_a_lattice_even():
+    """Three rows over two columns: each face moved a voxel in 8 ways, and spread or drawn together a voxel
+    a place from a middle one (rows 6, 12, 18 become 5, 12, 19 and 7, 12, 17); a fiber off the disc stays."""
+    n = 25
+    genome = np.zeros((2, 4, 4), np.int64)  # slot 3 on each face, and slot 2 below: the corner, off the disc
+    genome[0, :3] = [[0, 6, 24, 6], [24, 12, 0, 12], [0, 18, 24, 18]]
+    genome[1, :2] = [[9, 0, 9, 24], [15, 24, 15, 0]]
+    moves = face_moves(genome, n)
+    assert moves.shape == (2 * (8 + 2), 2, 4, 4)
+    for child in moves:
+        changed = np.any(child != genome, axis=-1)
+        assert changed.any(axis=1).sum() == 1  # one face
+        face = int(np.flatnonzero(changed.any(axis=1))[0])
+        np.testing.assert_array_equal(child[face, 3], genome[face, 3])
+    rows = {tuple(sorted(int(f[1]) for f in child[0, :3])) for child in moves[:10]}
+    assert {(5, 12, 19), (7, 12, 17), (5, 11, 17), (7, 13, 19)} <= rows
+    columns = [tuple(sorted(int(f[0]) for f in child[1, :2])) for child in moves[10:]]
+    assert {(8, 14), (9, 15), (10, 16)} == set(columns[:8])
+    # Two columns spread and drawn together: one stays, the other moves a voxel (spacing 6 to 7 and 5).
+    assert sorted(b - a for a, b in columns[8:]) == [5, 7] and all({9, 15} & set(c) for c in columns[8:])
+    # Every fiber stays on the grid, and stays straight: a row is still a row.
+    assert moves.min() >= 0 and moves.max() <= n - 1
+    assert all(child[0, s, 1] == child[0, s, 3] for child in moves for s in range(3))
+    # A face with one fiber only shifts; a face with none has no moves.
+    one = genome.copy()
+    one[1] = 0
+    one[0, 1:] = 0
+    assert face_moves(one, n).shape == (8, 2, 4, 4)
+    assert face_moves(np.zeros((2, 2, 4), np.int64), n).shape == (0, 2, 2, 4)
+
+
+def test_a_shift_share_of_the_polish_tries_the_best_designs_face_moves():
+    config = MemeticConfig(fibers_per_face=2, population=16, seed=0, shift=1.0, combine=0.0, relay=0.0)
+    target = simulate(FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),)), spec=TINY).top[0]
+    evaluator = Evaluator(target, TINY)
+    state = Memetic(config).start(evaluator)
+    best = state.pool[0][int(np.argmin(state.pool_errors[0]))]
+    moves = {design_key(g, TINY.diameter_voxels) for g in face_moves(best, TINY.diameter_voxels)}
+    untried = moves - set(state.memo[0])
+    kids = Memetic(config)._children(0, state, evaluator, 16)[0]
+    got = [design_key(g, TINY.diameter_voxels) in untried for g in kids]
+    # The polish's share (a quarter of 16) is all face moves, first; none are tried without the setting.
+    assert len(untried) >= 4 and got[:4] == [True] * 4
+    plain = Memetic(MemeticConfig(fibers_per_face=2, population=16, seed=0, combine=0.0, relay=0.0))
+    kids = plain._children(0, state, evaluator, 16)[0]
+    assert sum(design_key(g, TINY.diameter_voxels) in untried for g in kids) < 4
 
 
 def test_the_guide_reads_face_and_direction_from_curvature():
@@ -364,6 +413,8 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(designs=-1)
     with pytest.raises(ValueError, match=r"lattice must be a share of the fresh designs in \[0, 1\]"):
         MemeticConfig(lattice=1.5)
+    with pytest.raises(ValueError, match=r"shift must be a share of the polish in \[0, 1\]"):
+        MemeticConfig(shift=1.5)
     with pytest.raises(ValueError, match=r"relay must be a fraction in \[0, 1 - polish - swap - combine\] \(0.125\)"):
         MemeticConfig(relay=0.25)
     assert MemeticConfig(population=4).elites == 4
