@@ -7,11 +7,11 @@ the problem's structure: they snap a fiber onto a row or a column, extend it to 
 move it to the other face, recombine two pool designs, and three more are steered by the curvature the
 target still lacks (``curvature_need``: where a fiber is missing, on which face and along which direction,
 or which fiber works against it); the guide also decides which fiber the other moves change. A ``polish``
-share of every generation tries the best design's untried one-voxel neighbours (after, if ``shift`` is set,
-up to that share of it of whole-face moves: a face's fibers moved together by a voxel, or spread or drawn
-together). Every simulated child that differs from the best in one fiber is kept as the exact change it
-made to the heights; such changes to fibers apart often add up to within about a tenth (fibers side by side
-interact more), so a ``combine``
+share of every generation tries the best design's untried one-voxel neighbours; with ``shift`` set, up to
+that share of the polish goes first to its untried whole-face moves (a face's fibers moved together by a
+voxel, or spread or drawn together). Every simulated child that differs from the best in one fiber is kept
+as the exact change it made to the heights; such changes to fibers apart often add up to within about a
+tenth (fibers side by side interact more), so a ``combine``
 share of each generation is the best design with the sets of two to four kept changes whose summed effect is
 predicted closest to the target (a change that alone makes things worse often completes another, which no
 single move finds), and a ``relay`` share is the best design with one face laid again, as a lattice or as
