@@ -329,7 +329,8 @@ class Memetic:
             best = int(order[0])
             if c.combine > 0:
                 self._combine(t, state, evaluator, best, int(c.combine * c.population), take)
-            # The best's untried one-voxel neighbours, in a random order, fill the polish share.
+            # The best's untried face moves (with ``shift``) and then its untried one-voxel neighbours, in a
+            # random order, fill the polish share.
             polish = len(kids) + int(c.polish * count)
             shifts = len(kids) + int(c.shift * c.polish * count)
             for child in face_moves(pool[best], n) if c.shift > 0 else ():

@@ -399,11 +399,13 @@ def face_moves(genome: np.ndarray, n: int) -> np.ndarray:
             child = genome.copy()
             child[face, on] = np.clip(child[face, on] + [a, b, a, b], 0, n - 1)
             out.append(child)
+        if len(on) < 2:
+            continue
         fibers = genome[face, on].astype(float)
         d = fibers[:, 2:] - fibers[:, :2]
         d *= np.where(d @ d[np.argmax(np.abs(d).sum(1))] < 0, -1.0, 1.0)[:, None]  # one way round
         u = d.sum(axis=0)
-        if len(on) < 2 or not np.linalg.norm(u) > 0:
+        if not np.linalg.norm(u) > 0:
             continue
         normal = np.array([-u[1], u[0]]) / np.linalg.norm(u)
         # Places counted from a middle fiber, so that spacings change by one voxel each, whatever the count.

@@ -150,11 +150,12 @@ def test_a_shift_share_of_the_polish_tries_the_best_designs_face_moves():
     config = MemeticConfig(fibers_per_face=2, population=16, seed=0, shift=1.0, combine=0.0, relay=0.0)
     target = simulate(FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),)), spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
-    state = Memetic(config).start(evaluator)
+    method = Memetic(config)
+    state = method.start(evaluator)
     best = state.pool[0][int(np.argmin(state.pool_errors[0]))]
     moves = {design_key(g, TINY.diameter_voxels) for g in face_moves(best, TINY.diameter_voxels)}
     untried = moves - set(state.memo[0])
-    kids = Memetic(config)._children(0, state, evaluator, 16)[0]
+    kids = method._children(0, state, evaluator, 16)[0]
     got = [design_key(g, TINY.diameter_voxels) in untried for g in kids]
     # The polish's share (a quarter of 16) is all face moves, first; none are tried without the setting.
     assert len(untried) >= 4 and got[:4] == [True] * 4
