@@ -130,7 +130,7 @@ BATCHED = {"quick": dict(population=16, generations=10), "paper": dict(populatio
 
 def cmd_evolve(args) -> int:
     from optim.methods import make_method
-    from optim.run import evolve, run_estimate
+    from optim.run import check_budget, evolve, run_estimate
 
     preset = QUICK if args.quick else PAPER
     if args.method in ("memetic", "ngopt"):
@@ -149,6 +149,7 @@ def cmd_evolve(args) -> int:
     device = _device(args.device)
     # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
     budget = None if args.budget is None else args.budget * method.config.trials
+    check_budget(method, budget)
     print(run_estimate(method, spec, device, budget))
     summary = evolve(args.out, args.target, method, spec, relax_config(args.max_steps),
                      device, resume=args.resume, budget=budget)

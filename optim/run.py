@@ -139,6 +139,17 @@ def write_json(path: Path, obj):
     os.replace(tmp, path)
 
 
+def check_budget(method, budget: int | None):
+    """Raise RunError unless ``budget`` (sheets over all trials, or None) covers every trial's first
+    generation, which runs whatever the budget."""
+    c = method.config
+    first = c.trials * c.population
+    if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, np.integer))
+                               or budget < first):
+        raise RunError(f"budget must be a whole number of sheets, at least the first generation: {c.population} a "
+                       f"trial (the population), {first} over {c.trials} trial(s); got {budget!r} in all")
+
+
 def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
            device: str = "cpu", resume: bool = False, progress: bool = True, budget: int | None = None,
            label: str | None = None) -> dict:
@@ -150,6 +161,7 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
     ga = method.config
     from tqdm import tqdm
 
+    check_budget(method, budget)
     out = Path(out)
     checkpoint = out / "checkpoint.pkl"
     # The optimizer's settings are under "search" (runs before 0.2 called them "ga", whatever the method).

@@ -89,7 +89,10 @@ def monkey_saddle(spec: SheetSpec = SheetSpec(), config: RelaxConfig = RelaxConf
 def validate(values, spec: SheetSpec = SheetSpec(), name: str = "target") -> np.ndarray:
     """Check shape and finiteness inside the disc; return float64 (n, n) with NaN outside the disc."""
     n = spec.diameter_voxels
-    values = np.asarray(values, dtype=np.float64)
+    try:
+        values = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TargetError(f"{name}: not an array of heights in metres ({exc})") from None
     if values.shape != (n, n):
         raise TargetError(f"{name}: height map has shape {values.shape}, expected ({n}, {n})")
     mask = disc_mask(n)

@@ -171,6 +171,16 @@ def test_evolve_budget_is_per_trial_and_the_start_says_how_long(tmp_path):
     assert 10 < evaluations <= 20  # ten per trial, not ten in all
 
 
+def test_evolve_refuses_a_budget_below_the_first_generation(tmp_path):
+    out = tmp_path / "run"
+    for budget in ("-5", "3"):
+        proc = run("evolve", "--diameter", "15", "--population", "4", "--trials", "2", "--budget", budget,
+                   "--out", str(out))
+        assert proc.returncode != 0 and "Traceback" not in proc.stderr
+        assert "at least the first generation: 4 a trial" in proc.stderr
+        assert not out.exists()  # refused before anything is simulated or written
+
+
 def test_the_papers_protocol_warns_of_hours_on_a_cpu():
     from optim.methods import make_method
     from optim.run import run_estimate

@@ -136,6 +136,10 @@ def test_targets_are_validated(tmp_path):
         load_target(str(corrupt), spec)
     with pytest.raises(TargetError, match="no such file"):
         load_target(str(tmp_path / "none.npy"), spec)
+    words = tmp_path / "words.npy"
+    np.save(words, np.array(["a", "b"]))
+    with pytest.raises(TargetError, match="words.npy: not an array of heights"):
+        load_target(str(words), spec)
     ok = tmp_path / "ok.npy"
     np.save(ok, np.full((25, 25), 1e-3))
     loaded = load_target(str(ok), spec)
