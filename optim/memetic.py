@@ -121,8 +121,9 @@ class MemeticConfig(SearchConfig):
     that a face which only makes up for the other face's misses can be replaced whole; shift: the share of
     the polish that goes first to the best design's untried whole-face moves (``moves.face_moves``: a
     face's fibers moved together by a voxel, or spread or drawn together), the rest to its one-voxel
-    neighbours (0, the default: none; measured on small sheets, mixed, so not on by default). The design
-    reported is always the one with the least error."""
+    neighbours (0, the default: none; measured on small sheets, mixed, so not on by default); shift_order:
+    only faces whose fibers lie at least this parallel move whole (``moves.face_order``; 0: every face). The
+    design reported is always the one with the least error."""
 
     population: int = 48
     generations: int = 50
@@ -139,6 +140,7 @@ class MemeticConfig(SearchConfig):
     lattice: float = 0.25
     relay: float = 0.0625
     shift: float = 0.0
+    shift_order: float = 0.0
 
     def __post_init__(self):
         super().__post_init__()
@@ -172,6 +174,9 @@ class MemeticConfig(SearchConfig):
                              f"got {self.combine!r} (polish, swap and combine are shares of one generation)")
         if not (isinstance(self.shift, (int, float)) and 0 <= self.shift <= 1):
             raise ValueError(f"shift must be a share of the polish in [0, 1] (0: none), got {self.shift!r}")
+        if not (isinstance(self.shift_order, (int, float)) and 0 <= self.shift_order <= 1):
+            raise ValueError(f"shift_order must be a face's nematic order in [0, 1] (0: every face moves), "
+                             f"got {self.shift_order!r}")
         left = 1 - self.polish - self.swap - self.combine
         if not (isinstance(self.relay, (int, float)) and 0 <= self.relay <= left + 1e-12):
             raise ValueError(f"relay must be a fraction in [0, 1 - polish - swap - combine] ({left:g}), got "
@@ -333,7 +338,7 @@ class Memetic:
             # random order, fill the polish share.
             polish = len(kids) + int(c.polish * count)
             shifts = len(kids) + int(c.shift * c.polish * count)
-            for child in face_moves(pool[best], n) if c.shift > 0 else ():
+            for child in face_moves(pool[best], n, c.shift_order) if c.shift > 0 else ():
                 if len(kids) >= shifts:
                     break
                 take(child, best, [])

@@ -382,18 +382,33 @@ def neighbours(genome: np.ndarray, n: int) -> np.ndarray:
     return np.stack(out)
 
 
-def face_moves(genome: np.ndarray, n: int) -> np.ndarray:
+def face_order(fibers: np.ndarray, n: int) -> float:
+    """How parallel one face's fibers (k, 4) on the disc lie: the length-weighted nematic order
+    |sum l exp(2i theta)| / sum l over them (1 for parallel chords, about 0.4 for five of the paper's random
+    fibers; 0 for a face with none)."""
+    total, weight = 0j, 0.0
+    for fiber in fibers:
+        if not fiber_mask(fiber, n).any():
+            continue
+        d = (fiber[2:] - fiber[:2]).astype(float)
+        length = float(np.hypot(*d)) + 1.0  # a one-voxel fiber still counts
+        total += length * np.exp(2j * np.arctan2(d[1], d[0]))
+        weight += length
+    return abs(total) / weight if weight else 0.0
+
+
+def face_moves(genome: np.ndarray, n: int, order: float = 0.0) -> np.ndarray:
     """Every whole-face move of ``genome`` (2, k, 4): the fibers of one face that lie on the disc all moved
     by one voxel in one of 8 directions, or spread apart and drawn together, each moved one voxel per place
     from a middle fiber, across the face's mean direction (evenly spaced parallel chords stay evenly spaced,
     a voxel wider or narrower); (M, 2, k, 4), clipped to the grid, none the same as ``genome``. A face
     whose fibers make up for each other's misses can be uphill to change a fiber at a time and downhill to
-    change at once."""
+    change at once. ``order``: only faces whose ``face_order`` is at least this move (0: every face)."""
     steps = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if a or b]
     out = []
     for face in range(2):
         on = np.array([s for s in range(genome.shape[1]) if fiber_mask(genome[face, s], n).any()], np.int64)
-        if not len(on):
+        if not len(on) or (order > 0 and face_order(genome[face], n) < order):
             continue
         for a, b in steps:
             child = genome.copy()

@@ -12,6 +12,7 @@ from optim.moves import (
     curvature_need,
     extend_to_rim,
     face_moves,
+    face_order,
     lattice_design,
     merge_nearest,
     merged,
@@ -144,6 +145,24 @@ def test_face_moves_move_a_face_whole_and_keep_a_lattice_even():
     one[0, 1:] = 0
     assert face_moves(one, n).shape == (8, 2, 4, 4)
     assert face_moves(np.zeros((2, 2, 4), np.int64), n).shape == (0, 2, 2, 4)
+
+
+def test_face_order_reads_how_parallel_a_face_lies_and_gates_the_face_moves():
+    n = 25
+    genome = np.zeros((2, 3, 4), np.int64)  # the corner (0, 0) lies off the disc
+    genome[0] = [[0, 6, 24, 6], [24, 12, 0, 12], [2, 18, 22, 18]]  # parallel rows, either way round
+    genome[1, :2] = [[0, 12, 24, 12], [12, 0, 12, 24]]  # a cross of two equal chords
+    assert face_order(genome[0], n) == pytest.approx(1.0)
+    assert face_order(genome[1], n) == pytest.approx(0.0, abs=1e-9)
+    assert face_order(np.zeros((3, 4), np.int64), n) == 0.0
+    diagonal = np.array([[4, 4, 20, 20], [6, 2, 22, 18]])  # two diagonals: as parallel as two rows
+    assert face_order(diagonal, n) == pytest.approx(1.0)
+    every = face_moves(genome, n)
+    lattice = face_moves(genome, n, order=0.9)
+    # Only the rows move under the gate, and they move as they do without it.
+    assert len(lattice) == 10 and len(every) == 20
+    assert all(np.array_equal(child[1], genome[1]) for child in lattice)
+    np.testing.assert_array_equal(lattice, every[:10])
 
 
 def test_a_shift_share_of_the_polish_tries_the_best_designs_face_moves():
@@ -414,6 +433,8 @@ def test_bad_settings_are_clear_errors():
         MemeticConfig(designs=-1)
     with pytest.raises(ValueError, match=r"lattice must be a share of the fresh designs in \[0, 1\]"):
         MemeticConfig(lattice=1.5)
+    with pytest.raises(ValueError, match=r"shift_order must be a face's nematic order in \[0, 1\]"):
+        MemeticConfig(shift_order=1.5)
     with pytest.raises(ValueError, match=r"shift must be a share of the polish in \[0, 1\]"):
         MemeticConfig(shift=1.5)
     with pytest.raises(ValueError, match=r"relay must be a fraction in \[0, 1 - polish - swap - combine\] \(0.125\)"):
