@@ -142,9 +142,14 @@ def cmd_evolve(args) -> int:
         raise ValueError("--objectives applies to --method afpo only")
     if args.no_swaps and args.method != "memetic":
         raise ValueError("--no-swaps applies to --method memetic only")
+    if args.shift is not None and args.method != "memetic":
+        raise ValueError("--shift applies to --method memetic only")
+    extra = dict(swap=0.0, polish=0.5) if args.no_swaps else {}
+    if args.shift is not None:
+        extra["shift"] = args.shift
     method = make_method(args.method, fibers_per_face=k, population=pick("population"),
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
-                         objectives=objectives, **(dict(swap=0.0, polish=0.5) if args.no_swaps else {}))
+                         objectives=objectives, **extra)
     spec = sheet_spec(args, preset["diameter"])
     device = _device(args.device)
     # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
@@ -460,6 +465,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-swaps", action="store_true",
                    help="memetic only: no fiber swaps ranked by the surrogate (swap 0, polish 0.5; the default "
                         "spends half of each generation on them)")
+    e.add_argument("--shift", type=float,
+                   help="memetic only: the share of the polish given first to moving a face's fibers together "
+                        "(default 0; 0.5 helps saddle-like targets of evenly spaced chords)")
     e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "
                                              "a trial past this many (default: no limit)")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")

@@ -208,6 +208,18 @@ def test_the_readme_ppo_snippet_is_about_a_minute_on_a_cpu():
     assert cpu_seconds(sheets, diameter, cores=2) < 90
 
 
+def test_evolve_shift_sets_the_memetic_face_moves_and_is_checked(tmp_path):
+    out = tmp_path / "run"
+    proc = run("evolve", "--diameter", "15", "--population", "8", "--generations", "2", "--trials", "1",
+               "--fibers-per-face", "2", "--shift", "0.5", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((out / "config.json").read_text())["search"]["shift"] == 0.5
+    for args, message in ((["--shift", "2"], "shift must be a share of the polish in [0, 1]"),
+                          (["--method", "ga", "--shift", "0.5"], "--shift applies to --method memetic only")):
+        proc = run("evolve", "--diameter", "15", *args, "--out", str(tmp_path / "bad"))
+        assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
 def test_evolve_no_swaps_is_the_memetic_search_without_swaps(tmp_path):
     out = tmp_path / "run"
     proc = run("evolve", "--diameter", "15", "--population", "8", "--generations", "4", "--fibers-per-face", "2",
