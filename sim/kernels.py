@@ -2,7 +2,7 @@
 
 Voxel state per sheet b and voxel v: displacement from the rest lattice (m), orientation (unit quaternion),
 linear and angular velocity (in the relaxation's scaled time). Every bond is an Euler-Bernoulli beam between
-two voxel centres with Voxelyze's stiffness terms (N/m, N, N m); see ``bond_forces``.
+two voxel centres with Voxelyze's stiffness terms (N/m, N, N m); see ``beam``.
 """
 
 import warp as wp
@@ -147,100 +147,167 @@ def beam(
     )
 
 
-def _voxel_loads_kernel(blocks: bool):
-    """The force kernel, reducing its sums per block of threads (CUDA) or per voxel (CPU)."""
-
-    def voxel_loads(
-        disp: wp.array2d(dtype=wp.vec3d),
-        rot: wp.array2d(dtype=wp.quat),
-        vel: wp.array2d(dtype=wp.vec3),
-        omega: wp.array2d(dtype=wp.vec3),
-        voxel_nbr: wp.array2d(dtype=wp.int32),
-        modulus: wp.array2d(dtype=float),
-        growth: wp.array2d(dtype=float),
-        mass: wp.array2d(dtype=float),
-        inertia: wp.array2d(dtype=float),
-        actuation: wp.array(dtype=float),
-        voxel_size: float,
-        voxel_count: int,
-        divergence_strain: float,
-        motion_weight: float,
-        done: wp.array(dtype=wp.int32),
-        force: wp.array2d(dtype=wp.vec3),
-        moment: wp.array2d(dtype=wp.vec3),
-        sums: wp.array2d(dtype=wp.vec4),
-        overstrained: wp.array(dtype=wp.int32),
-    ):
-        """Each voxel's net force and moment from its (up to six) beams, and its block's share of the sheet sums.
-
-        Launched over (B, V rounded up to whole blocks), one thread per voxel. Every bond is evaluated by both of
-        its voxels through the same call with the same arguments, so the two ends get exactly opposite forces:
-        no per-bond scratch and no atomics, and the result does not depend on the launch. Each block then
-        reduces, in a fixed tree, power = F.v + M.w, kinetic = m v^2 + J w^2, drive = F^2/m + M^2/J and the
-        residual = the largest |F|/(m L) or |M|/J (with the stiffness-scaled masses, the step each voxel would
-        take alone) or, scaled by motion_weight, |v|/L or |w| (how far it moves in unit time), into
-        sums[b, block]; fire_control adds the blocks up in order. On the CPU each voxel writes its own entry
-        instead: Warp's CPU tiles are one thread wide, and their one shared arena would keep two threads from
-        stepping two shards at once.
-        """
-        b, v = wp.tid()
-        if done[b] != 0:  # the same for a whole block: blocks never straddle two sheets
-            return
-        power = float(0.0)
-        kinetic = float(0.0)
-        drive = float(0.0)
-        residual = float(0.0)
-        if v < voxel_count:
-            a = actuation[b]
-            f = wp.vec3()
-            m = wp.vec3()
-            for slot in range(6):
-                other = voxel_nbr[v, slot]
-                if other >= 0:
-                    lo = v
-                    hi = other
-                    if slot % 2 == 0:  # the neighbour lies on the low side
-                        lo = other
-                        hi = v
-                    pull, m_lo, m_hi, strain = beam(
-                        rot[b, lo], rot[b, hi], disp[b, lo], disp[b, hi], modulus[b, lo], modulus[b, hi],
-                        growth[b, lo], growth[b, hi], slot / 2, voxel_size, a)
-                    if not (wp.abs(strain) < divergence_strain):
-                        overstrained[b] = 1
-                    if slot % 2 == 0:
-                        f = f - pull
-                        m = m + m_hi
-                    else:
-                        f = f + pull
-                        m = m + m_lo
-            force[b, v] = f
-            moment[b, v] = m
-            u = vel[b, v]
-            w = omega[b, v]
-            mv = mass[b, v]
-            jv = inertia[b, v]
-            power = wp.dot(f, u) + wp.dot(m, w)
-            kinetic = mv * wp.dot(u, u) + jv * wp.dot(w, w)
-            drive = wp.dot(f, f) / mv + wp.dot(m, m) / jv
-            residual = wp.max(wp.length(f) / (mv * voxel_size), wp.length(m) / jv)
-            residual = wp.max(residual, motion_weight * wp.max(wp.length(u) / voxel_size, wp.length(w)))
-        if wp.static(not blocks):
-            if v < voxel_count:
-                sums[b, v] = wp.vec4(power, kinetic, drive, residual)
-        else:
-            block = wp.block_dim()
-            total = wp.tile_sum(wp.tile(wp.vec3(power, kinetic, drive), preserve_type=True))
-            largest = wp.tile_max(wp.tile(residual))
-            if v % block == 0:
-                t = total[0]
-                sums[b, v / block] = wp.vec4(t[0], t[1], t[2], largest[0])
-
-    return wp.kernel(voxel_loads, enable_backward=False, module="unique")
+@wp.func
+def voxel_terms(f: wp.vec3, m: wp.vec3, u: wp.vec3, w: wp.vec3, mv: float, jv: float, voxel_size: float,
+                motion_weight: float):
+    """One voxel's share of the sheet sums: power, kinetic, drive and its residual (see voxel_loads)."""
+    power = wp.dot(f, u) + wp.dot(m, w)
+    kinetic = mv * wp.dot(u, u) + jv * wp.dot(w, w)
+    drive = wp.dot(f, f) / mv + wp.dot(m, m) / jv
+    residual = wp.max(wp.length(f) / (mv * voxel_size), wp.length(m) / jv)
+    residual = wp.max(residual, motion_weight * wp.max(wp.length(u) / voxel_size, wp.length(w)))
+    return wp.vec4(power, kinetic, drive, residual)
 
 
-# blocks: the CUDA version (block-wide tile reductions); voxels: the CPU version.
-voxel_loads_blocks = _voxel_loads_kernel(True)
-voxel_loads_voxels = _voxel_loads_kernel(False)
+@wp.kernel(module="unique")  # its own module: it alone launches with BLOCK threads a block
+def voxel_loads(
+    disp: wp.array2d(dtype=wp.vec3d),
+    rot: wp.array2d(dtype=wp.quat),
+    vel: wp.array2d(dtype=wp.vec3),
+    omega: wp.array2d(dtype=wp.vec3),
+    voxel_nbr: wp.array2d(dtype=wp.int32),
+    modulus: wp.array2d(dtype=float),
+    growth: wp.array2d(dtype=float),
+    mass: wp.array2d(dtype=float),
+    inertia: wp.array2d(dtype=float),
+    actuation: wp.array(dtype=float),
+    voxel_size: float,
+    voxel_count: int,
+    divergence_strain: float,
+    motion_weight: float,
+    done: wp.array(dtype=wp.int32),
+    force: wp.array2d(dtype=wp.vec3),
+    moment: wp.array2d(dtype=wp.vec3),
+    sums: wp.array2d(dtype=wp.vec4),
+    overstrained: wp.array(dtype=wp.int32),
+):
+    """Each voxel's net force and moment from its (up to six) beams, and its block's share of the sheet sums (CUDA).
+
+    Launched over (B, V rounded up to whole blocks), one thread per voxel. Every bond is evaluated by both of
+    its voxels through the same call with the same arguments, so the two ends get exactly opposite forces:
+    no per-bond scratch and no atomics, and the result does not depend on the launch. Each block then
+    reduces, in a fixed tree, power = F.v + M.w, kinetic = m v^2 + J w^2, drive = F^2/m + M^2/J and the
+    residual = the largest |F|/(m L) or |M|/J (with the stiffness-scaled masses, the step each voxel would
+    take alone) or, scaled by motion_weight, |v|/L or |w| (how far it moves in unit time), into
+    sums[b, block]; fire_control adds the blocks up in order. The CPU runs bond_loads and voxel_sums
+    instead, which give the same numbers.
+    """
+    b, v = wp.tid()
+    if done[b] != 0:  # the same for a whole block: blocks never straddle two sheets
+        return
+    terms = wp.vec4()
+    if v < voxel_count:
+        a = actuation[b]
+        f = wp.vec3()
+        m = wp.vec3()
+        for slot in range(6):
+            other = voxel_nbr[v, slot]
+            if other >= 0:
+                lo = v
+                hi = other
+                if slot % 2 == 0:  # the neighbour lies on the low side
+                    lo = other
+                    hi = v
+                pull, m_lo, m_hi, strain = beam(
+                    rot[b, lo], rot[b, hi], disp[b, lo], disp[b, hi], modulus[b, lo], modulus[b, hi],
+                    growth[b, lo], growth[b, hi], slot / 2, voxel_size, a)
+                if not (wp.abs(strain) < divergence_strain):
+                    overstrained[b] = 1
+                if slot % 2 == 0:
+                    f = f - pull
+                    m = m + m_hi
+                else:
+                    f = f + pull
+                    m = m + m_lo
+        force[b, v] = f
+        moment[b, v] = m
+        terms = voxel_terms(f, m, vel[b, v], omega[b, v], mass[b, v], inertia[b, v], voxel_size, motion_weight)
+    block = wp.block_dim()
+    total = wp.tile_sum(wp.tile(wp.vec3(terms[0], terms[1], terms[2]), preserve_type=True))
+    largest = wp.tile_max(wp.tile(terms[3]))
+    if v % block == 0:
+        t = total[0]
+        sums[b, v / block] = wp.vec4(t[0], t[1], t[2], largest[0])
+
+
+@wp.kernel
+def bond_loads(
+    disp: wp.array2d(dtype=wp.vec3d),
+    rot: wp.array2d(dtype=wp.quat),
+    voxel_nbr: wp.array2d(dtype=wp.int32),
+    modulus: wp.array2d(dtype=float),
+    growth: wp.array2d(dtype=float),
+    actuation: wp.array(dtype=float),
+    voxel_size: float,
+    divergence_strain: float,
+    done: wp.array(dtype=wp.int32),
+    pull: wp.array3d(dtype=wp.vec3),
+    moment_lo: wp.array3d(dtype=wp.vec3),
+    moment_hi: wp.array3d(dtype=wp.vec3),
+    overstrained: wp.array(dtype=wp.int32),
+):
+    """The beam of every bond once (CPU): the bond from voxel v along +axis into [b, v, axis].
+
+    Launched over (B, V). On the CPU a thread is a loop iteration, so evaluating each beam once instead of
+    from both ends (as voxel_loads does on CUDA, where threads are free and scratch costs bandwidth) halves
+    the step. The arguments are voxel_loads' to the bit.
+    """
+    b, v = wp.tid()
+    if done[b] != 0:
+        return
+    a = actuation[b]
+    for axis in range(3):
+        other = voxel_nbr[v, 2 * axis + 1]
+        if other >= 0:
+            p, m_lo, m_hi, strain = beam(
+                rot[b, v], rot[b, other], disp[b, v], disp[b, other], modulus[b, v], modulus[b, other],
+                growth[b, v], growth[b, other], axis, voxel_size, a)
+            if not (wp.abs(strain) < divergence_strain):
+                overstrained[b] = 1
+            pull[b, v, axis] = p
+            moment_lo[b, v, axis] = m_lo
+            moment_hi[b, v, axis] = m_hi
+
+
+@wp.kernel
+def voxel_sums(
+    pull: wp.array3d(dtype=wp.vec3),
+    moment_lo: wp.array3d(dtype=wp.vec3),
+    moment_hi: wp.array3d(dtype=wp.vec3),
+    vel: wp.array2d(dtype=wp.vec3),
+    omega: wp.array2d(dtype=wp.vec3),
+    voxel_nbr: wp.array2d(dtype=wp.int32),
+    mass: wp.array2d(dtype=float),
+    inertia: wp.array2d(dtype=float),
+    voxel_size: float,
+    motion_weight: float,
+    done: wp.array(dtype=wp.int32),
+    force: wp.array2d(dtype=wp.vec3),
+    moment: wp.array2d(dtype=wp.vec3),
+    sums: wp.array2d(dtype=wp.vec4),
+):
+    """Each voxel's net force and moment from bond_loads' beams, added in voxel_loads' order (CPU).
+
+    Launched over (B, V). Each voxel writes its own entry of sums: Warp's CPU tiles are one thread wide, and
+    their one shared arena would keep two threads from stepping two shards at once.
+    """
+    b, v = wp.tid()
+    if done[b] != 0:
+        return
+    f = wp.vec3()
+    m = wp.vec3()
+    for slot in range(6):
+        other = voxel_nbr[v, slot]
+        if other >= 0:
+            if slot % 2 == 0:  # the neighbour lies on the low side: this voxel is the bond's high end
+                f = f - pull[b, other, slot / 2]
+                m = m + moment_hi[b, other, slot / 2]
+            else:
+                f = f + pull[b, v, slot / 2]
+                m = m + moment_lo[b, v, slot / 2]
+    force[b, v] = f
+    moment[b, v] = m
+    sums[b, v] = voxel_terms(f, m, vel[b, v], omega[b, v], mass[b, v], inertia[b, v], voxel_size, motion_weight)
 
 
 def _fire_control_kernel(blocks: bool):

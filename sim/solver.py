@@ -91,14 +91,26 @@ class Relaxer:
         self._graph = None
 
     def _record_step(self) -> list:
-        """The step's three launches, recorded once: replaying them skips Warp's per-call argument packing."""
+        """The step's launches (three on CUDA, four on the CPU), recorded once: replaying them skips Warp's
+        per-call argument packing. The CPU evaluates each bond once into scratch and then adds up each voxel's
+        bonds (``bond_loads``, ``voxel_sums``); CUDA evaluates each bond from both ends (``voxel_loads``)."""
         m, s, c = self.model, self.state, self.config
         B, V, dev = m.batch, m.grid.voxel_count, m.device
-        kernel = kernels.voxel_loads_blocks if self.block > 1 else kernels.voxel_loads_voxels
-        loads = wp.launch(kernel, dim=(B, self.threads), block_dim=self.block, device=dev, inputs=[
-            s.disp, s.rot, s.vel, s.omega, m.voxel_nbr, m.modulus, m.growth, m.mass, m.inertia, self.actuation,
-            m.voxel_size_m, V, c.divergence_strain, c.motion_weight, self.done], outputs=[
-            self.force, self.moment, self.sums, self.overstrained], record_cmd=True)
+        if self.cuda:
+            loads = [wp.launch(kernels.voxel_loads, dim=(B, self.threads), block_dim=self.block, device=dev, inputs=[
+                s.disp, s.rot, s.vel, s.omega, m.voxel_nbr, m.modulus, m.growth, m.mass, m.inertia, self.actuation,
+                m.voxel_size_m, V, c.divergence_strain, c.motion_weight, self.done], outputs=[
+                self.force, self.moment, self.sums, self.overstrained], record_cmd=True)]
+        else:
+            bonds = [wp.zeros((B, V, 3), dtype=wp.vec3, device=dev) for _ in range(3)]
+            loads = [
+                wp.launch(kernels.bond_loads, dim=(B, V), device=dev, inputs=[
+                    s.disp, s.rot, m.voxel_nbr, m.modulus, m.growth, self.actuation, m.voxel_size_m,
+                    c.divergence_strain, self.done], outputs=[*bonds, self.overstrained], record_cmd=True),
+                wp.launch(kernels.voxel_sums, dim=(B, V), device=dev, inputs=[
+                    *bonds, s.vel, s.omega, m.voxel_nbr, m.mass, m.inertia, m.voxel_size_m, c.motion_weight,
+                    self.done], outputs=[self.force, self.moment, self.sums], record_cmd=True),
+            ]
         control_kernel = kernels.fire_control_blocks if self.block > 1 else kernels.fire_control_voxels
         lanes = CONTROL_BLOCK if self.block > 1 else 1
         control = wp.launch(control_kernel, dim=(B, lanes), block_dim=lanes, device=dev, inputs=[
@@ -112,7 +124,7 @@ class Relaxer:
         move = wp.launch(kernels.integrate, dim=(B, V), device=dev, inputs=[
             self.force, self.moment, m.mass, m.inertia, self.dt, self.alpha, self.mix, self.quench, damping,
             backtrack, self.done], outputs=[s.disp, s.rot, s.vel, s.omega], record_cmd=True)
-        return [loads, control, move]
+        return [*loads, control, move]
 
     def _step(self):
         for launch in self._launches:
