@@ -125,7 +125,7 @@ PAPER = dict(diameter=50, population=20, generations=120, trials=3)
 # The batched methods spend the same sheets (the paper's 2,400 a trial; about a minute on a CPU for the
 # quick run) in fewer, larger generations: a generation of a few hundred sheets costs a GPU about as much
 # time as one sheet.
-BATCHED = {"quick": dict(population=16, generations=10), "paper": dict(population=48, generations=50)}
+BATCHED = {"quick": dict(population=16, generations=15), "paper": dict(population=48, generations=50)}
 
 
 def cmd_evolve(args) -> int:
@@ -475,7 +475,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--population", type=int,
                    help="new sheets per generation (default 20, memetic/ngopt 48; --quick 10, memetic/ngopt 16)")
     e.add_argument("--generations", type=int,
-                   help="generations, the initial one included (default 120, memetic/ngopt 50; --quick 10)")
+                   help="generations, the initial one included "
+                        "(default 120, memetic/ngopt 50; --quick 10, memetic/ngopt 15)")
     e.add_argument("--trials", type=int, help="independent trials run side by side (default 3)")
     e.add_argument("--seed", type=int, default=0, help="seed of every trial's random stream (default 0)")
     add_sheet_options(e, "50, --quick 25")
@@ -484,7 +485,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", type=Path, required=True, help="run folder")
     e.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     e.add_argument("--quick", action="store_true",
-                   help="small budget (25-voxel sheet, population 10, 10 generations, 1 trial): "
+                   help="small budget (25-voxel sheet, 1 trial; memetic and ngopt 16 x 15 = 240 sheets, the others "
+                        "population 10, 10 generations): "
                         "about a minute on a CPU")
     e.set_defaults(func=cmd_evolve)
 

@@ -47,10 +47,10 @@ def package_version() -> str:
 
 
 # What a sheet typically costs the simulator, for the estimate printed when a run starts. On the CPU one core
-# spends about 6.9 s on a 50-voxel sheet (0.29 sheets/s on the 2-vCPU machine of bench/NOTES.md), and the
-# cost grows about as n^3.4 (voxels times the steps to settle: 0.3 s a sheet on two cores at 25 voxels),
+# spends about 4.5 s on a 50-voxel sheet (0.39-0.46 sheets/s on the 2-vCPU machine of bench/NOTES.md), and the
+# cost grows about as n^3.4 (voxels times the steps to settle: 0.2-0.3 s a sheet on two cores at 25 voxels),
 # plus a share per sheet for building and reading it. A GPU: the H100's GA study, 6,841 sheets in 42 s.
-CPU_CORE_S_50 = 6.9
+CPU_CORE_S_50 = 4.5
 CPU_EXPONENT = 3.4
 CPU_OVERHEAD_S = 0.1
 GPU_S_50 = 0.006
@@ -97,7 +97,7 @@ def run_estimate(method, spec: SheetSpec, device: str, budget: int | None = None
            f"({cores} cores)"
     if seconds > 1800:
         line += (f". A CUDA GPU takes {human_duration(gpu_seconds(sheets, n))} (--device cuda); --quick takes "
-                 f"{human_duration(cpu_seconds(160, 25, cores))} here")
+                 f"{human_duration(cpu_seconds(240, 25, cores))} here")
     return line
 
 
