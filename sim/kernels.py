@@ -159,7 +159,7 @@ def voxel_terms(f: wp.vec3, m: wp.vec3, u: wp.vec3, w: wp.vec3, mv: float, jv: f
     return wp.vec4(power, kinetic, drive, residual)
 
 
-@wp.kernel(module="unique")  # its own module: it alone launches with BLOCK threads a block
+@wp.kernel(enable_backward=False, module="unique")  # alone in its module: only it launches BLOCK wide
 def voxel_loads(
     disp: wp.array2d(dtype=wp.vec3d),
     rot: wp.array2d(dtype=wp.quat),
