@@ -250,7 +250,7 @@ def bond_loads(
 
     Launched over (B, V). On the CPU a thread is a loop iteration, so evaluating each beam once instead of
     from both ends (as voxel_loads does on CUDA, where threads are free and scratch costs bandwidth) halves
-    the step. The arguments are voxel_loads' to the bit.
+    the beams. The arguments are voxel_loads' to the bit.
     """
     b, v = wp.tid()
     if done[b] != 0:

@@ -74,6 +74,9 @@ class Relaxer:
         flt = lambda shape, value=0.0: wp.full(shape, value, dtype=float, device=dev)  # noqa: E731
         itg = lambda shape: wp.zeros(shape, dtype=wp.int32, device=dev)  # noqa: E731
         self.force, self.moment = vec((B, V)), vec((B, V))
+        # The CPU step's per-bond scratch (pull, low-end and high-end moments, (B, V, 3) each); kept here so
+        # that the recorded launches never outlive the arrays they point at.
+        self.bonds = [] if self.cuda else [wp.zeros((B, V, 3), dtype=wp.vec3, device=dev) for _ in range(3)]
         self.sums = wp.zeros((B, self.threads // self.block), dtype=wp.vec4, device=dev)
         fire = config.method == "fire"
         self.dt = flt(B, config.dt_start if fire else config.dt_max)
@@ -102,13 +105,12 @@ class Relaxer:
                 m.voxel_size_m, V, c.divergence_strain, c.motion_weight, self.done], outputs=[
                 self.force, self.moment, self.sums, self.overstrained], record_cmd=True)]
         else:
-            bonds = [wp.zeros((B, V, 3), dtype=wp.vec3, device=dev) for _ in range(3)]
             loads = [
                 wp.launch(kernels.bond_loads, dim=(B, V), device=dev, inputs=[
                     s.disp, s.rot, m.voxel_nbr, m.modulus, m.growth, self.actuation, m.voxel_size_m,
-                    c.divergence_strain, self.done], outputs=[*bonds, self.overstrained], record_cmd=True),
+                    c.divergence_strain, self.done], outputs=[*self.bonds, self.overstrained], record_cmd=True),
                 wp.launch(kernels.voxel_sums, dim=(B, V), device=dev, inputs=[
-                    *bonds, s.vel, s.omega, m.voxel_nbr, m.mass, m.inertia, m.voxel_size_m, c.motion_weight,
+                    *self.bonds, s.vel, s.omega, m.voxel_nbr, m.mass, m.inertia, m.voxel_size_m, c.motion_weight,
                     self.done], outputs=[self.force, self.moment, self.sums], record_cmd=True),
             ]
         control_kernel = kernels.fire_control_blocks if self.block > 1 else kernels.fire_control_voxels
