@@ -467,7 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "spends half of each generation on them)")
     e.add_argument("--shift", type=float,
                    help="memetic only: the share of the polish given first to moving a face's fibers together "
-                        "(default 0; 0.5 helps saddle-like targets of evenly spaced chords)")
+                        "(default 0; 0.5 helps on the 50-voxel sheet from about 1,000 sheets, and costs at "
+                        "quick budgets)")
     e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "
                                              "a trial past this many (default: no limit)")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")
