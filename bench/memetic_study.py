@@ -137,8 +137,11 @@ def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[d
     rows = []
     results = [r for got in call_all(groups, "results") for r in got]
     for s, (history, best, evaluations, genome) in zip(searches, results):
+        # A checkpoint the search has not reached yet (a study cut short) has no error; one past a spent
+        # budget has the search's last.
+        spent = evaluations + s["config"].population > s["budget"]
         at = {str(b): min([r["best_error"] for r in history if r["evaluations"] <= b], default=None)
-              for b in checkpoints}
+              if spent or evaluations >= b else None for b in checkpoints}
         rows.append({"variant": s["variant"], "target": s["target"], "seed": s["seed"], "error_at": at,
                      "best_error": best, "evaluations": evaluations, "best_genome": genome,
                      "curve": [[r["evaluations"], r["best_error"]] for r in history]})
