@@ -19,6 +19,16 @@ def _device(name: str) -> str:
     return name
 
 
+def check_output_file(path: Path | None, option: str = "--out") -> None:
+    """Refuse, before any work, a file that could not be written: its folder missing, or a folder in its place."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise ValueError(f"{option} {path}: is a folder; name a file in it")
+    if not path.parent.is_dir():
+        raise ValueError(f"{option} {path}: no folder {path.parent}; make it first")
+
+
 DEVICE_HELP = ("cpu (a thread per core), cuda, cuda:N, a list such as cuda:0,cuda:1, or cuda:all; "
                "a batch is split over the devices (default cpu)")
 
@@ -89,6 +99,10 @@ def cmd_simulate(args) -> int:
 
     found = read_design(args)
     spec, designs = found.sheet, found.designs
+    check_output_file(args.out)
+    check_output_file(args.png, "--png")
+    if args.out and args.out.suffix != ".npz":  # NumPy would add it, and the file written would not be the one named
+        raise ValueError(f"--out {args.out}: the results are an .npz archive; name it NAME.npz")
     config = relax_config(args.max_steps)
     device = _device(args.device)
     with tqdm(total=config.max_steps, desc=f"simulating {len(designs)} sheet(s)", unit="step") as bar:
@@ -171,6 +185,7 @@ def cmd_report(args) -> int:
     from optim.report import report
 
     text = report(args.runs)  # a ReportError (a ValueError) names every folder it cannot read
+    check_output_file(args.out)
     print(text)
     args.out.write_text(text)
     print(f"wrote {args.out}")
@@ -266,6 +281,7 @@ def cmd_template(args) -> int:
 
     found = read_design(args)
     spec, designs = found.sheet, found.designs
+    check_output_file(args.out)
     index = found.best if args.index is None else args.index
     if not 0 <= index < len(designs):
         print(f"error: {args.design} holds {len(designs)} design(s); there is no design {index}", file=sys.stderr)
@@ -289,6 +305,8 @@ def cmd_train(args) -> int:
     from sim.devices import resolve_devices, usable_cores
     from sim.spec import RelaxConfig
 
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be a positive integer (policies to train), got {args.seeds}")
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
     config = RLConfig(algo=args.algo, policy_net=args.policy_net, reward=args.reward, action=args.action,
                       num_envs=args.envs, episodes_per_rollout=args.episodes_per_rollout, pool_size=args.pool_size,
@@ -360,6 +378,9 @@ def cmd_design(args) -> int:
         print(f"results in {args.out}/ (held_out.json, held_out.md, held_out.png, targets/*.npy"
               + (", refine/*/)" if args.refine else ")"))
         return 0
+    check_output_file(args.out)
+    if args.run is not None and args.refine is None:
+        raise ValueError("--run names the refinement's run folder: it goes with --refine SHEETS")
     if args.refine is not None:
         if args.run is None:
             raise ValueError("--refine runs a search with its own run folder: give it with --run DIR")
@@ -637,6 +658,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from sim.simulate import SimulationDiverged  # after the parse: --help needs no Warp
+
     try:
         return args.func(args)
     except ValueError as exc:  # every bad setting or input (DesignError, TargetError, RunError, ...): no traceback
@@ -647,3 +670,10 @@ def main(argv=None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:  # a path that cannot be read or written: a missing folder, a file where one is wanted
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except SimulationDiverged as exc:  # a sheet the command needs settled (a named target's hand design)
+        print(f"error: {exc}; the sheet's settings (--spec) or --max-steps do not let it settle", file=sys.stderr)
+        return 2

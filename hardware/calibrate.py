@@ -74,6 +74,8 @@ class CalibrationConfig:
             if not isinstance(value, int) or isinstance(value, bool) or value < (2 if name != "generations" else 1):
                 raise ValueError(f"{name} must be an integer of at least {2 if name != 'generations' else 1}, "
                                  f"got {value!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not isinstance(self.polish_steps, int) or self.polish_steps < 0:
             raise ValueError(f"polish_steps must be an integer >= 0, got {self.polish_steps!r}")
         for name in ("sigma0", "polish_trust", "fd_step", "null_rtol", "null_change"):

@@ -20,6 +20,7 @@ from sim.grid import marker_blocks
 
 DESIGN_FILE = "design.json"
 MARKERS_FILE = "markers.json"
+MAX_HEIGHT_M = 1.0  # an inflated sheet of tens of centimetres rises centimetres, not metres
 
 
 class CaptureDirError(ValueError):
@@ -80,6 +81,9 @@ def _read_heights(path: Path, count: int) -> np.ndarray:
         if not isinstance(h, (int, float)) or isinstance(h, bool) or not math.isfinite(h):
             raise CaptureDirError(f"{path}: marker {j} has no finite \"height_m\" (got {h!r}); a capture of "
                                   "before markers.json kept the heights cannot be calibrated: capture it again")
+        if abs(h) > MAX_HEIGHT_M:
+            raise CaptureDirError(f"{path}: marker {j} is {h:g} m from the sheet's plane; heights are in metres, "
+                                  f"and a marker more than {MAX_HEIGHT_M:g} m away is not on the sheet")
         heights[j] = h
     missing = np.flatnonzero(np.isnan(heights))
     if len(missing):

@@ -61,7 +61,13 @@ class RunFolder:
         os.replace(tmp, self.checkpoint)
 
     def load(self):
-        return pickle.loads(self.checkpoint.read_bytes())
+        try:
+            return pickle.loads(self.checkpoint.read_bytes())
+        except OSError:
+            raise
+        except Exception as exc:  # a truncated or foreign file fails in many ways
+            raise CalibrationError(f"{self.checkpoint} is damaged ({type(exc).__name__}: {exc}); start again in "
+                                   "a new --out, without --resume") from None
 
     def finish(self):
         write_json(self.path / "status.json", {"state": "complete"})

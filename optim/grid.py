@@ -112,6 +112,9 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
     """The grid's settings, checked before any cell runs, so that a mistake every cell would make stops
     the comparison at once: unknown methods or targets, a budget below a generation, a missing extra."""
     methods = check_methods(methods)
+    repeated = sorted({m for m in methods if methods.count(m) > 1})
+    if repeated:
+        raise GridError(f"methods {repeated} are listed more than once; name each method once")
     if not isinstance(seeds, int) or seeds < 1:
         raise GridError(f"seeds must be a positive integer, got {seeds!r}")
     if not isinstance(budget, int) or budget < 1:
@@ -125,6 +128,10 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
         elif target not in NAMES:
             load_target(target, spec)  # the TargetError that names the choices
         resolved.append(target)
+    repeated = sorted({t for t in resolved if resolved.count(t) > 1})
+    if repeated:
+        raise GridError(f"targets {[target_name(t) for t in repeated]} are listed more than once; name each "
+                        "target once")
     names = [target_name(t) for t in resolved]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:

@@ -101,7 +101,8 @@ def read_run(run: Path) -> dict:
                           f"({type(exc).__name__}: {exc})") from None
     return {"run": run, "target": config["target"], "spec": spec, "search": search, "patterns": patterns,
             "errors": [d["error"] for d in designs], "errors_eq1": [d.get("error_eq1") for d in designs],
-            "evaluations": best["evaluations"], "device": config.get("device", "cpu"),
+            "evaluations": best["evaluations"], "generations_run": best.get("generations"),
+            "device": config.get("device", "cpu"),
             "align": config["scoring"].get("align")}
 
 
@@ -176,7 +177,10 @@ def report(run_dirs, seed: int = 0) -> str:
         paper = PAPER.get(target, {})
         gaps = protocol_gaps(info)
         if "population" in s:
-            how = f"population {s['population']}, {s['generations']} generations"
+            ran = info["generations_run"] or s["generations"]
+            # A budget or a kill may stop a run before the generations it was started with.
+            planned = f" (of {s['generations']} planned)" if ran != s["generations"] else ""
+            how = f"population {s['population']}, {ran} generations{planned}"
         else:
             how = f"{s['method']} policies, {s.get('budget')} simulated sheets per seed"
         lines += [f"## {target} ({run})", "",

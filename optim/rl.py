@@ -42,8 +42,8 @@ import numpy as np
 from sim import RelaxConfig, SheetSpec
 from sim.targets import alignment_for, scoring
 
+from .run import RunError, read_pickle, write_json
 from .run import save_checkpoint as write_pickle
-from .run import write_json
 from .tb import ScalarWriter
 
 ALGOS = ("ppo", "sac")
@@ -197,7 +197,7 @@ def save_checkpoint(path: Path, model, venv, progress: dict):
 
 def load_checkpoint(path: Path, config: RLConfig, venv, policy_device: str):
     """(model, progress) as ``save_checkpoint`` left them, the envs and random states restored."""
-    state = pickle.loads(path.read_bytes())
+    state = read_pickle(path)
     model = algo_class(config.algo).load(io.BytesIO(state["model"]), env=venv, device=policy_device)
     if state["replay_buffer"] is not None:
         model.replay_buffer = pickle.loads(state["replay_buffer"])
@@ -312,7 +312,12 @@ def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLCon
 
     ckpt, model_path = out / f"checkpoint_seed{seed}.pkl", out / f"model_seed{seed}.zip"
     policy_device = _policy_device(config, device)
-    saved = pickle.loads(ckpt.read_bytes())["progress"] if ckpt.exists() else None
+    saved = None
+    if ckpt.exists():
+        saved = read_pickle(ckpt)
+        if not isinstance(saved, dict) or "progress" not in saved:
+            raise RunError(f"{ckpt} is not a training checkpoint; start again in a new --out, without --resume")
+        saved = saved["progress"]
     plan = rollout_plan(budget, k, config, None if saved is None else tuple(saved["shape"]))
     venv = SB3VecEnv.make(plan["num_envs"], target=target, fibers_per_face=k, action_type=config.action,
                           reward=config.reward, spec=spec, relax=relax, device=device)

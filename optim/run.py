@@ -109,8 +109,22 @@ def save_checkpoint(path: Path, state):
     os.replace(tmp, path)
 
 
+def read_pickle(path: Path):
+    """What ``save_checkpoint`` wrote to ``path``; a file that cannot be read back is a RunError naming it."""
+    try:
+        return pickle.loads(Path(path).read_bytes())
+    except OSError:
+        raise
+    except Exception as exc:  # a truncated or foreign file fails in many ways, none of them the user's code
+        raise RunError(f"{path} is damaged ({type(exc).__name__}: {exc}); the run cannot go on from it: start "
+                       "again in a new --out, without --resume") from None
+
+
 def load_checkpoint(path: Path):
-    state = pickle.loads(path.read_bytes())
+    state = read_pickle(path)
+    if not (hasattr(state, "generation") and hasattr(state, "evaluations")):
+        raise RunError(f"{path} is not a checkpoint of an optimizer run ({type(state).__name__}); start again "
+                       "in a new --out, without --resume")
     # Checkpoints of 0.1 kept each sheet's (error, top) in the memo; only the error is kept now.
     for memo in getattr(state, "memo", []):
         for key, value in memo.items():
@@ -121,7 +135,15 @@ def load_checkpoint(path: Path):
 
 def read_config(run: Path) -> dict:
     """A run folder's config.json, with an older folder's "ga" key read as "search"."""
-    config = json.loads((Path(run) / "config.json").read_text())
+    path = Path(run) / "config.json"
+    try:
+        config = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunError(f"{run}: no config.json, so not a run folder of fibersheet") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunError(f"{path} is damaged ({exc})") from None
+    if not isinstance(config, dict):
+        raise RunError(f"{path} holds {type(config).__name__}, not a run's settings")
     if "search" not in config and "ga" in config:
         config["search"] = config.pop("ga")
     # Before "scoring" was written, every target was scored by the literal Eq. 1; before "first_trial", every
@@ -245,8 +267,12 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
         if hasattr(method, "close"):  # worker processes, if the method started any
             method.close()
     writer.close()
+    if not np.isfinite(best_error()):
+        write_json(out / "status.json", {"state": "failed", "note": "every simulated sheet diverged"})
+        raise RunError(f"every one of the {state.evaluations} sheets simulated diverged, so the run found no "
+                       "design: the sheet's settings (--spec) do not let this sheet settle")
     summary = write_results(out, state, target_map, spec, ga, method, align)
-    write_json(out / "status.json", {"state": "complete", "generations": ga.generations})
+    write_json(out / "status.json", {"state": "complete", "generations": state.generation + 1})
     return summary
 
 

@@ -13,6 +13,11 @@ def _is_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+# What a sheet's numbers may be, SI units: from a 10 um voxel to a 1 m one, and moduli from a gel to steel and beyond.
+PLAUSIBLE = {"voxel_size_m": (1e-5, 1.0), "passive_modulus_pa": (1.0, 1e12), "active_modulus_pa": (1.0, 1e12),
+             "fiber_modulus_pa": (1.0, 1e12)}
+
+
 @dataclass(frozen=True, kw_only=True)
 class SheetSpec:
     """The inflatable bilayer: a disc of voxels in three layers (paper §II.B, Voxelyze reference settings).
@@ -42,6 +47,10 @@ class SheetSpec:
             value = getattr(self, name)
             if not (_is_number(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+            low, high = PLAUSIBLE.get(name, (0.0, math.inf))
+            if not low <= value <= high:
+                # Far outside, the beams' stiffnesses over- or underflow and no sheet settles.
+                raise ValueError(f"{name} must lie in [{low:g}, {high:g}] (SI units), got {value!r}")
         growth = self.active_growth
         if not (_is_number(growth) and math.isfinite(growth) and -0.5 < growth < 2.0):
             raise ValueError(f"active_growth must be a finite fraction in (-0.5, 2), got {self.active_growth!r}")

@@ -89,6 +89,8 @@ def monkey_saddle(spec: SheetSpec = SheetSpec(), config: RelaxConfig = RelaxConf
 def validate(values, spec: SheetSpec = SheetSpec(), name: str = "target") -> np.ndarray:
     """Check shape and finiteness inside the disc; return float64 (n, n) with NaN outside the disc."""
     n = spec.diameter_voxels
+    if np.iscomplexobj(values):
+        raise TargetError(f"{name}: complex numbers; heights are real numbers in metres")
     try:
         values = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -119,7 +121,7 @@ def load_target(target, spec: SheetSpec = SheetSpec(), config: RelaxConfig = Rel
             values = np.load(path, allow_pickle=False)
         except FileNotFoundError:
             raise TargetError(f"{path}: no such file") from None
-        except (ValueError, OSError) as exc:
+        except (ValueError, OSError, EOFError) as exc:  # EOFError: an empty or truncated file
             raise TargetError(f"{path}: not a readable .npy array ({exc})") from None
         return validate(values, spec, name=str(path))
     if callable(target):
