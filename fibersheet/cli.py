@@ -15,7 +15,7 @@ def _device(name: str) -> str:
     try:
         resolve_devices(name)
     except ValueError as err:
-        raise SystemExit(f"error: --device {name}: {err}") from None
+        raise ValueError(f"--device {name}: {err}") from None
     return name
 
 
@@ -152,6 +152,8 @@ def cmd_evolve(args) -> int:
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
     k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
     objectives = [o for o in (args.objectives or "").split(",") if o]
+    if len(set(objectives)) < len(objectives):
+        raise ValueError(f"--objectives {args.objectives}: an objective is named twice")
     if objectives and args.method != "afpo":
         raise ValueError("--objectives applies to --method afpo only")
     if args.no_swaps and args.method != "memetic":
@@ -196,6 +198,9 @@ def cmd_capture(args) -> int:
     from hardware.capture import CameraError
     from hardware.pipeline import run_capture
 
+    if args.live and (args.baseline or args.inflated):
+        raise ValueError("--live captures both from the camera: give it without --baseline and --inflated, or give "
+                         "both recordings without --live")
     spec = read_design(args).sheet
     try:
         report = run_capture(args.out, args.design, args.baseline, args.inflated, live=args.live, trial=args.trial,

@@ -100,6 +100,12 @@ def test_bad_targets_specs_and_settings(tmp_path):
     with pytest.raises(ValueError, match="seed must be a non-negative"):
         CalibrationConfig(seed=-1)
     clean_error(run("train", "--seeds", "0", "--out", str(tmp_path / "t")), "--seeds must be a positive")
+    clean_error(run("evolve", *SMALL, "--method", "afpo", "--objectives", "length,length", "--out",
+                    str(tmp_path / "a")), "named twice")
+    design = tmp_path / "d.json"
+    design.write_text(json.dumps(hand_saddle(15).to_dict()))
+    clean_error(run("capture", "--live", "--baseline", "b.npz", "--design", str(design), "--out", str(tmp_path / "c")),
+                "without --baseline")
 
 
 def test_marker_heights_far_off_the_sheet_are_refused(tmp_path):
