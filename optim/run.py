@@ -203,6 +203,8 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
             raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started "
                            f"with{hint}")
     elif out.exists() and any(p.name != CELL_FILE for p in out.iterdir()):
+        if not (out / "config.json").exists():
+            raise RunError(f"{out} holds other files, not a run; choose a new or empty --out")
         raise RunError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
 
     target_map = load_target(target, spec, relax, device)  # validated before anything is written

@@ -59,6 +59,7 @@ def test_outputs_that_cannot_be_written_are_refused_before_the_work(tmp_path):
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
     clean_error(run("evolve", *SMALL, "--out", str(a_file)), str(a_file), "Not a directory")
+    clean_error(run("evolve", *SMALL, "--out", str(tmp_path)), "holds other files, not a run")
     clean_error(run("simulate", str(design), "--diameter", "15", "--out", str(tmp_path / "x.txt")), "NAME.npz")
     proc = run("simulate", str(design), "--diameter", "15", "--png", str(tmp_path / "no" / "a.png"))
     clean_error(proc, "no folder")
