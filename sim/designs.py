@@ -14,7 +14,7 @@ import json
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-from .fibers import DesignError, FiberPattern
+from .fibers import DesignError, FiberPattern, OffGridError
 from .spec import SheetSpec, as_spec, load_spec
 
 
@@ -149,7 +149,7 @@ def read_design_file(path, spec=None, diameter: int | None = None, *, default_di
     try:
         designs = [FiberPattern.from_dict(d, n, name=f"{path.name} design {k}") for k, d in enumerate(items)]
     except DesignError as exc:
-        if recorded is not None:
+        if recorded is not None or not isinstance(exc, OffGridError):  # only the grid's size is the sheet's
             raise
         raise DesignError(f"{exc}; the sheet is {n} voxels across ({source}): give the sheet the design was made "
                           f"for with {names[0]} or {names[1]}") from None

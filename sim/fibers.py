@@ -30,6 +30,10 @@ class DesignError(ValueError):
     """A fiber pattern that cannot be simulated; the message names the offending fiber."""
 
 
+class OffGridError(DesignError):
+    """A fiber endpoint outside the sheet's grid: on another sheet the same design may fit."""
+
+
 def bresenham(x0: int, y0: int, x1: int, y1: int) -> list[tuple[int, int]]:
     """Grid points of the line from (x0, y0) to (x1, y1), both included, in order; 8-connected."""
     points = []
@@ -77,9 +81,10 @@ def _check_fiber(fiber, where: str, n: int) -> Fiber:
     if isinstance(fiber, (str, bytes)) or not hasattr(fiber, "__len__") or len(fiber) != 4:
         raise DesignError(f"{where}: a fiber is [x0, y0, x1, y1], got {fiber!r}")
     coords = tuple(_as_int(v, where) for v in fiber)
-    for v in coords:
-        if not 0 <= v < n:
-            raise DesignError(f"{where}: endpoint {list(coords)} is off the {n}x{n} grid (valid 0..{n - 1})")
+    for end in (coords[:2], coords[2:]):
+        if not all(0 <= v < n for v in end):
+            raise OffGridError(f"{where} {list(coords)}: endpoint {list(end)} is off the {n}x{n} grid (valid "
+                               f"0..{n - 1})")
     return coords
 
 

@@ -109,6 +109,17 @@ def test_bad_targets_specs_and_settings(tmp_path):
                 "without --baseline")
 
 
+def test_only_an_off_grid_design_is_told_to_name_its_sheet(tmp_path):
+    for design, hint in (([1, 2, 3], False), ({"top": [], "bottom": [], "x": 1}, False),
+                         ({"top": [[0, 0, 20, 3]], "bottom": []}, True)):
+        path = tmp_path / "d.json"
+        path.write_text(json.dumps(design))
+        proc = run("simulate", str(path), "--diameter", "15")
+        clean_error(proc)
+        assert ("--diameter or --spec" in proc.stderr) == hint, proc.stderr
+    assert "endpoint [20, 3] is off the 15x15 grid" in proc.stderr
+
+
 def test_marker_heights_far_off_the_sheet_are_refused(tmp_path):
     spec = SheetSpec(diameter_voxels=15)
     write_design(tmp_path, hand_saddle(15), spec)

@@ -56,7 +56,7 @@ def test_json_round_trip_and_fiber_reference_file():
 
 
 @pytest.mark.parametrize("design, message", [
-    ({"top": [[0, 0, 50, 3]]}, r"top fiber 0: endpoint \[0, 0, 50, 3\] is off the 50x50 grid"),
+    ({"top": [[0, 0, 50, 3]]}, r"top fiber 0 \[0, 0, 50, 3\]: endpoint \[50, 3\] is off the 50x50 grid"),
     ({"top": [[0, 0, -1, 3]]}, "off the 50x50 grid"),
     ({"bottom": [[1, 2, 3, 4], [1, 2.5, 3, 4]]}, r"bottom fiber 1: coordinate 2.5 is not an integer"),
     ({"bottom": [[1, float("nan"), 3, 4]]}, "bottom fiber 0: coordinate nan is not finite"),
