@@ -89,10 +89,18 @@ def target_name(target: str) -> str:
     return Path(target).stem if str(target).endswith(".npy") else str(target)
 
 
+def repeated(items) -> list:
+    """The items that occur more than once, sorted."""
+    items = list(items)
+    return sorted({x for x in items if items.count(x) > 1})
+
+
 def check_methods(methods) -> list[str]:
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
         raise ValueError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+    if repeated(methods):
+        raise GridError(f"methods {repeated(methods)} are listed more than once; name each method once")
     return list(methods)
 
 
@@ -112,9 +120,6 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
     """The grid's settings, checked before any cell runs, so that a mistake every cell would make stops
     the comparison at once: unknown methods or targets, a budget below a generation, a missing extra."""
     methods = check_methods(methods)
-    repeated = sorted({m for m in methods if methods.count(m) > 1})
-    if repeated:
-        raise GridError(f"methods {repeated} are listed more than once; name each method once")
     if not isinstance(seeds, int) or seeds < 1:
         raise GridError(f"seeds must be a positive integer, got {seeds!r}")
     if not isinstance(budget, int) or budget < 1:
@@ -128,12 +133,10 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
         elif target not in NAMES:
             load_target(target, spec)  # the TargetError that names the choices
         resolved.append(target)
-    repeated = sorted({t for t in resolved if resolved.count(t) > 1})
-    if repeated:
-        raise GridError(f"targets {[target_name(t) for t in repeated]} are listed more than once; name each "
-                        "target once")
-    names = [target_name(t) for t in resolved]
-    twice = sorted({n for n in names if names.count(n) > 1})
+    if repeated(resolved):
+        raise GridError(f"targets {[target_name(t) for t in repeated(resolved)]} are listed more than once; name "
+                        "each target once")
+    twice = repeated([target_name(t) for t in resolved])
     if twice:
         raise GridError(f"targets {twice} would share a folder (two .npy files of one name); rename one")
     settings = GridSettings(targets=tuple(resolved), methods=tuple(methods), budget=budget, seeds=seeds,

@@ -195,9 +195,16 @@ def save_checkpoint(path: Path, model, venv, progress: dict):
     write_pickle(path, state)
 
 
-def load_checkpoint(path: Path, config: RLConfig, venv, policy_device: str):
-    """(model, progress) as ``save_checkpoint`` left them, the envs and random states restored."""
+def read_checkpoint(path: Path) -> dict:
+    """What ``save_checkpoint`` wrote to ``path``, or a RunError if it is not a training checkpoint."""
     state = read_pickle(path)
+    if not isinstance(state, dict) or "progress" not in state:
+        raise RunError(f"{path} is not a training checkpoint; start again in a new --out, without --resume")
+    return state
+
+
+def restore_checkpoint(state: dict, config: RLConfig, venv, policy_device: str):
+    """(model, progress) from a ``read_checkpoint`` state, the envs and random states restored."""
     model = algo_class(config.algo).load(io.BytesIO(state["model"]), env=venv, device=policy_device)
     if state["replay_buffer"] is not None:
         model.replay_buffer = pickle.loads(state["replay_buffer"])
@@ -312,17 +319,12 @@ def _train_seed(out: Path, seed: int, target, budget: int, k: int, config: RLCon
 
     ckpt, model_path = out / f"checkpoint_seed{seed}.pkl", out / f"model_seed{seed}.zip"
     policy_device = _policy_device(config, device)
-    saved = None
-    if ckpt.exists():
-        saved = read_pickle(ckpt)
-        if not isinstance(saved, dict) or "progress" not in saved:
-            raise RunError(f"{ckpt} is not a training checkpoint; start again in a new --out, without --resume")
-        saved = saved["progress"]
-    plan = rollout_plan(budget, k, config, None if saved is None else tuple(saved["shape"]))
+    saved = read_checkpoint(ckpt) if ckpt.exists() else None
+    plan = rollout_plan(budget, k, config, None if saved is None else tuple(saved["progress"]["shape"]))
     venv = SB3VecEnv.make(plan["num_envs"], target=target, fibers_per_face=k, action_type=config.action,
                           reward=config.reward, spec=spec, relax=relax, device=device)
     if saved is not None:
-        model, state = load_checkpoint(ckpt, config, venv, policy_device)
+        model, state = restore_checkpoint(saved, config, venv, policy_device)
     else:
         model = _new_model(config, venv, plan, k, budget, seed, policy_device)
         state = {"trial": seed, "shape": [plan["num_envs"], plan["episodes_per_rollout"]], "sheets": 0,
