@@ -58,6 +58,7 @@ from .moves import (
     apply_move,
     changed_slot,
     curvature_need,
+    even_lattices,
     face_moves,
     guided_design,
     inert_fiber,
@@ -122,8 +123,11 @@ class MemeticConfig(SearchConfig):
     the polish that goes first to the best design's untried whole-face moves (``moves.face_moves``: a
     face's fibers moved together by a voxel, or spread or drawn together), the rest to its one-voxel
     neighbours (0, the default: none; measured on small sheets, mixed, so not on by default); shift_order:
-    only faces whose fibers lie at least this parallel move whole (``moves.face_order``; 0: every face). The
-    design reported is always the one with the least error."""
+    only faces whose fibers lie at least this parallel move whole (``moves.face_order``; 0: every face);
+    even: the share of the first generation that goes to the textbook layouts of the target's quadric,
+    evenly spaced full chords at the hand's spacing for each count pair, in ``moves.even_lattices``' order
+    (none when the quadric explains under half the target; 0: none). The design reported is always the one
+    with the least error."""
 
     population: int = 48
     generations: int = 50
@@ -141,6 +145,7 @@ class MemeticConfig(SearchConfig):
     relay: float = 0.0625
     shift: float = 0.0
     shift_order: float = 0.0
+    even: float = 0.25
 
     def __post_init__(self):
         super().__post_init__()
@@ -174,6 +179,8 @@ class MemeticConfig(SearchConfig):
                              f"got {self.combine!r} (polish, swap and combine are shares of one generation)")
         if not (isinstance(self.shift, (int, float)) and 0 <= self.shift <= 1):
             raise ValueError(f"shift must be a share of the polish in [0, 1] (0: none), got {self.shift!r}")
+        if not (isinstance(self.even, (int, float)) and 0 <= self.even <= 1):
+            raise ValueError(f"even must be a share of the first generation in [0, 1] (0: none), got {self.even!r}")
         if not (isinstance(self.shift_order, (int, float)) and 0 <= self.shift_order <= 1):
             raise ValueError(f"shift_order must be a face's nematic order in [0, 1] (0: every face moves), "
                              f"got {self.shift_order!r}")
@@ -329,6 +336,12 @@ class Memetic:
 
         if state.generation < 0 and self.initial is not None:
             for child in self.initial:
+                take(child, -1, [])
+        if state.generation < 0 and c.even > 0:
+            evens = len(kids) + min(int(c.even * count), count - len(kids))
+            for child in even_lattices(quadric, c.fibers_per_face, n):
+                if len(kids) >= evens:
+                    break
                 take(child, -1, [])
         if len(pool):
             best = int(order[0])

@@ -240,6 +240,51 @@ def lattice_design(rng: np.random.Generator, quadric: Quadric, k: int, n: int) -
     return genome
 
 
+def even_lattices(quadric: Quadric, k: int, n: int) -> list[np.ndarray]:
+    """Every layout of evenly spaced full chords that the target's best quadric asks for, in the order to
+    try them: the textbook designs, one sheet each, where ``lattice_design`` draws a random spread and
+    offset. ``count`` chords on a face lie at i n / (count + 1), i = 1..count, across the grid, as a
+    designer spaces them by hand (the paper's saddle is rows 12, 25 and 37 of 50). The top face follows the
+    positive principal curvature and the bottom face the negative one, as in ``lattice_design``; a face
+    with under a sixth of the squared curvatures gets none. Count pairs come in the order of how near their
+    ratio is to the ratio of the two curvatures, the fewer fibers first, every pair with chords snapped to
+    the nearer axis before those along the quadric's own directions (a straight fiber bends the sheet
+    several times as much as a stepped one). None when the quadric explains under half of the target."""
+    values, vectors = quadric.values, quadric.vectors
+    squares = float((values ** 2).sum())
+    inert = inert_fiber(n)
+    if squares == 0 or quadric.fit < 0.5 or inert is None:
+        return []
+    bends = [max(float(values[1]), 0.0), max(float(-values[0]), 0.0)]
+    counts = [range(1, k + 1) if b * b >= squares / 6 else range(0, 1) for b in bends]
+    ratio = np.log(bends[0] / bends[1]) if min(bends) > 0 else 0.0
+    pairs = sorted(((a, b) for a in counts[0] for b in counts[1] if a + b),
+                   key=lambda p: (abs(np.log(p[0] / p[1]) - ratio) if min(p) else 0.0, sum(p), p))
+    thetas = [float(np.arctan2(vectors[1, i], vectors[0, i])) for i in (1, 0)]
+    snapped = [0.0 if abs(np.cos(t)) >= abs(np.sin(t)) else np.pi / 2 for t in thetas]
+    out = []
+    for angles in (snapped, thetas):
+        if angles is thetas and all(abs(np.sin(a - s)) < 0.05 for a, s in zip(thetas, snapped)):
+            break  # the quadric's directions are the axes: its chords are the snapped ones
+        for pair in pairs:
+            genome = np.zeros((2, k, 4), np.int64)
+            for face, (theta, count) in enumerate(zip(angles, pair)):
+                u, normal = np.array([np.cos(theta), np.sin(theta)]), np.array([-np.sin(theta), np.cos(theta)])
+                for slot in range(k):
+                    if slot >= count:
+                        genome[face, slot] = inert
+                        continue
+                    place = (slot + 1) * n / (count + 1)
+                    if angles is snapped:  # a row or a column at the voxel the hand's spacing gives
+                        r, end = int(place), n - 1
+                        genome[face, slot] = (0, r, end, r) if theta == 0.0 else (r, 0, r, end)
+                    else:
+                        p = (n - 1) / 2 + (place - n / 2) * normal
+                        genome[face, slot] = extend_to_rim(np.concatenate([p - u, p + u]), n)
+            out.append(genome)
+    return out
+
+
 def pick_fiber(rng: np.random.Generator, genome: np.ndarray, guide: Guide | None, n: int) -> tuple[int, int]:
     """(face, slot) of the fiber to change: where the guide sees the most need, or uniform without one."""
     k = genome.shape[1]

@@ -10,6 +10,7 @@ from optim.moves import (
     MOVES,
     apply_move,
     curvature_need,
+    even_lattices,
     extend_to_rim,
     face_moves,
     face_order,
@@ -388,14 +389,12 @@ def test_evolve_with_worker_processes_ends_as_without_and_stops_them(tmp_path):
 
 
 def test_finds_a_known_axis_aligned_design():
-    """A row fiber on top and a column fiber below, two fibers a face to place: the search must find the
-    design itself (under 1 %). With the default search seed 4 reaches it at 240 sheets. Other seeds settle
-    first at 1.91 %, in a basin where each face has its long fiber a voxel off centre and a shorter one on
-    the other side; leaving it takes both faces' fibers merged at once (the merge move), since either alone
-    gives 5.6 %. Of seeds 0-9 within 480 sheets, 5 reach 0 % (seeds 1, 3, 4, 7, 8); without the relays 6 did
-    (0, 1, 3, 4, 5, 7), without the fresh lattice designs as well 5 (1, 3, 6, 7, 8), and without the merge
-    move as well only seed 1."""
-    design = FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),))
+    """A row fiber on top and a column fiber below, both off the grid's middle (so neither is an even
+    lattice's chord), two fibers a face to place: the search must find the design itself (under 1 %). Of
+    seeds 0-9, 7 reach it within 480 sheets (0, 1, 4, 5, 7, 8, 9); seed 4 by 48 sheets. The others settle at
+    2.8-3.6 %. (Of the row and column through the middle, which the first generation's even lattices hold,
+    the search without them found the design at 5 seeds of 10, and without the merge move only at one.)"""
+    design = FiberPattern(top=((0, 4, 14, 4),), bottom=((10, 0, 10, 14),))
     target = simulate(design, spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
     method = Memetic(MemeticConfig(fibers_per_face=2, population=16, generations=15, seed=4))
@@ -405,7 +404,42 @@ def test_finds_a_known_axis_aligned_design():
     best = method.best(state)[0]
     assert best["error"] < 0.01, f"best error {best['error']:.2%} after {state.evaluations} sheets"
     pattern = genome_to_pattern(best["genome"])
-    assert pattern.mask("top", 15)[:, 7].sum() >= 13 and pattern.mask("bottom", 15)[7, :].sum() >= 13
+    assert pattern.mask("top", 15)[:, 4].sum() >= 13 and pattern.mask("bottom", 15)[10, :].sum() >= 13
+
+
+def test_even_lattices_are_the_textbook_layouts_and_start_the_search():
+    """x^2 - y^2 asks for rows on top and columns below at the hand's spacing, every count pair with the
+    equal ones first; the paper's hand saddle is among them on both its grids. A cylinder asks for one face,
+    a monkey saddle (no quadric) for none. The first generation holds them, within its size."""
+    for n in (25, 50):
+        spec = SheetSpec(diameter_voxels=n)
+        saddle_like = target_quadric(from_function(lambda x, y: 0.01 * (x ** 2 - y ** 2), spec))
+        layouts = even_lattices(saddle_like, 5, n)
+        assert len(layouts) == 25  # 5 x 5 count pairs, snapped only: the quadric's directions are the axes
+        counts = [tuple(int(fiber_mask(f, n).any()) for f in face) for face in layouts[0]]
+        assert [sum(c) for c in counts] == [1, 1]
+        assert [sum(sum(fiber_mask(f, n).any() for f in face) for face in g) for g in layouts[:5]] == [2, 4, 6, 8, 10]
+        rows = [12, 25, 37] if n == 50 else [6, 12, 18]
+        hand = np.zeros((2, 5, 4), np.int64)
+        hand[0, :3] = [(0, r, n - 1, r) for r in rows]
+        hand[1, :3] = [(r, 0, r, n - 1) for r in rows]
+        np.testing.assert_array_equal(layouts[2], hand)
+    n = 25
+    spec = SheetSpec(diameter_voxels=n)
+    cylinder = even_lattices(target_quadric(from_function(lambda x, y: 0.01 * x ** 2, spec)), 5, n)
+    assert len(cylinder) == 5 and not any(fiber_mask(f, n).any() for g in cylinder for f in g[1])
+    assert even_lattices(target_quadric(from_function(lambda x, y: 0.01 * (x ** 3 - 3 * x * y ** 2), spec)), 5, n) == []
+    turned = target_quadric(from_function(lambda x, y: 0.01 * ((x + y) ** 2 - (x - y) ** 2), spec))
+    assert len(even_lattices(turned, 5, n)) == 50  # snapped, then along the diagonals
+    # The row and column through the middle of a 15-voxel sheet are the first layout: found at once.
+    target = simulate(FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),)), spec=TINY).top[0]
+    evaluator = Evaluator(target, TINY)
+    state = Memetic(MemeticConfig(fibers_per_face=2, population=16, seed=0)).start(evaluator)
+    assert state.evaluations == 16 and state.best_errors[0] < 1e-9
+    initial = np.zeros((15, 2, 2, 4), np.int64)
+    initial[:, 0, 0] = [(0, r, 14, r) for r in range(15)]
+    full = Memetic(MemeticConfig(fibers_per_face=2, population=16, seed=0), initial=initial).start(evaluator)
+    assert full.evaluations == 16
 
 
 def test_bad_settings_are_clear_errors():
