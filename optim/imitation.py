@@ -76,17 +76,43 @@ def out_of_time(started: float, epoch_s: float, limit: float | None) -> bool:
     return limit is not None and time.perf_counter() - started + epoch_s > limit
 
 
+def lattice_designs(rng: np.random.Generator, count: int, k: int, n: int) -> list:
+    """``count`` designs of evenly spaced parallel chords (``optim.moves.lattice_design``) along the principal
+    directions of a random quadric: its direction uniform, its two curvatures uniform in 0..1 with opposite
+    signs, one of them zero a quarter of the time (a cylinder's single face). These are the layouts that bend
+    the whole sheet one way per face, which random fibers seldom make."""
+    from .evaluate import genome_to_pattern
+    from .moves import Quadric, lattice_design
+
+    designs = []
+    for _ in range(count):
+        theta, (a, b) = rng.uniform(0, np.pi), rng.uniform(0, 1, size=2)
+        if rng.random() < 0.25:
+            a, b = (0.0, b) if rng.random() < 0.5 else (a, 0.0)
+        top, bottom = np.array([np.cos(theta), np.sin(theta)]), np.array([-np.sin(theta), np.cos(theta)])
+        quadric = Quadric(np.array([-a, b]), np.stack([bottom, top], axis=1), 1.0)
+        designs.append(genome_to_pattern(lattice_design(rng, quadric, k, n)))
+    return designs
+
+
 def demonstrations(count: int, k: int, spec: SheetSpec, relax: RelaxConfig, device: str, seed: int,
-                   min_relief: float = 0.2, progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """(targets float32 (m, n, n) metres, NaN off the disc; genomes int64 (m, 2, k, 4)): ``count`` random
-    designs (``envs.targets.random_designs``, the training distribution's) and their settled shapes, those that
-    settled with enough relief only."""
+                   min_relief: float = 0.2, progress: bool = True,
+                   lattices: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(targets float32 (m, n, n) metres, NaN off the disc; genomes int64 (m, 2, k, 4)): ``count`` designs and
+    their settled shapes, those that settled with enough relief only. A ``lattices`` share of them are
+    ``lattice_designs``, the rest random designs (``envs.targets.random_designs``, the training
+    distribution's); 0 keeps the designs of earlier versions, draw for draw."""
     from tqdm import tqdm
 
     from envs.targets import random_designs, settled_shapes
 
+    if not 0 <= lattices <= 1:
+        raise ValueError(f"lattices must be a share of the demonstrations in [0, 1], got {lattices!r}")
     n = spec.diameter_voxels
-    designs = random_designs(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(11,))), count, k, n)
+    chords = int(round(lattices * count))
+    designs = random_designs(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(11,))), count - chords,
+                             k, n)
+    designs += lattice_designs(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(23,))), chords, k, n)
     step = DEMO_BATCH["cpu" if device == "cpu" else "cuda"]
     tops, genomes = [], []
     with tqdm(total=count, desc="demonstrations (sheets)", disable=not progress) as bar:

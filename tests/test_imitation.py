@@ -228,3 +228,25 @@ def test_train_imitates_before_reinforcement_learning(tmp_path):
     report = held_out_report(policy, tmp_path / "held2", refine_sheets=8, progress=False)
     assert report["refine_starts"] == ["policy", "library", "masks"]
     assert all(np.isfinite(r["refined_error"]) for r in report["rows"])
+
+
+def test_lattice_designs_are_parallel_chords_and_a_bad_share_is_refused():
+    """bench/library_mix.py's lattices: each face's fibers on the disc are parallel chords rim to rim."""
+    from optim.imitation import demonstrations, lattice_designs
+    from sim import RelaxConfig, SheetSpec
+    from sim.fibers import fiber_mask
+
+    n = 25
+    designs = lattice_designs(np.random.default_rng(0), 40, 5, n)
+    assert len(designs) == 40
+    faces = 0
+    for pattern in designs:
+        for face in (pattern.top, pattern.bottom):
+            on = [np.subtract(f[2:], f[:2]) for f in face if fiber_mask(f, n).any()]
+            faces += bool(on)
+            for d in on:
+                assert abs(d[0] * on[0][1] - d[1] * on[0][0]) <= 0.15 * np.linalg.norm(d) * np.linalg.norm(on[0])
+                assert np.linalg.norm(d) >= n / 3  # rim to rim, not a short piece
+    assert faces > 40
+    with pytest.raises(ValueError, match="lattices must be a share"):
+        demonstrations(4, 5, SheetSpec(diameter_voxels=n), RelaxConfig(), "cpu", 0, lattices=1.5)
