@@ -126,8 +126,8 @@ class MemeticConfig(SearchConfig):
     only faces whose fibers lie at least this parallel move whole (``moves.face_order``; 0: every face);
     even: the share of the first generation that goes to the textbook layouts of the target's quadric,
     evenly spaced full chords at the hand's spacing for each count pair, in ``moves.even_lattices``' order
-    (none when the quadric explains under half the target; 0: none). The design reported is always the one
-    with the least error."""
+    (none when the quadric explains under 95 % of the target, ``moves.EVEN_FIT``; 0: none). The design
+    reported is always the one with the least error."""
 
     population: int = 48
     generations: int = 50

@@ -26,6 +26,8 @@ MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop"
          "remove", "merge")
 # Moves that pick their own fiber from the guide; the others change a fiber drawn by the guide's weights.
 GUIDED = ("add", "add_axis", "remove")
+# The share of a target that its best quadric must explain for ``even_lattices`` to lay its textbook layouts.
+EVEN_FIT = 0.95
 
 
 def inert_fiber(n: int) -> np.ndarray:
@@ -249,11 +251,14 @@ def even_lattices(quadric: Quadric, k: int, n: int) -> list[np.ndarray]:
     with under a sixth of the squared curvatures gets none. Count pairs come in the order of how near their
     ratio is to the ratio of the two curvatures, the fewer fibers first, every pair with chords snapped to
     the nearer axis before those along the quadric's own directions (a straight fiber bends the sheet
-    several times as much as a stepped one). None when the quadric explains under half of the target."""
+    several times as much as a stepped one). None when the quadric explains under ``EVEN_FIT`` of the
+    target: a sheet bent by a few random fibers is nearly a quadric as often as not (R^2 of 0.8 or more for
+    58 % of them on the 25-voxel sheet, 0.95 for 11 %), and there these layouts take sheets from the
+    search's other fresh designs and cost it at small budgets (bench/NOTES.md, "The textbook layouts first")."""
     values, vectors = quadric.values, quadric.vectors
     squares = float((values ** 2).sum())
     inert = inert_fiber(n)
-    if squares == 0 or quadric.fit < 0.5 or inert is None:
+    if squares == 0 or quadric.fit < EVEN_FIT or inert is None:
         return []
     bends = [max(float(values[1]), 0.0), max(float(-values[0]), 0.0)]
     counts = [range(1, k + 1) if b * b >= squares / 6 else range(0, 1) for b in bends]

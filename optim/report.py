@@ -23,8 +23,9 @@ PAPER_RANDOM = {5: 17.98, 7: 16.33}
 # The best error any method has reached on the paper's 50-voxel sheet with the paper's fiber counts, and
 # with how many sheets (bench/NOTES.md, "The floor"): an upper bound on what this physics allows.
 FLOOR = {
-    "saddle": {"error": 0.0079,
-               "how": "the default memetic search, population 96, one seed of 22,464 sheets; 0.85 % at 2,400"},
+    "saddle": {"error": 0.0,
+               "how": "the hand design, which the default memetic search simulates in its first generation "
+                      "among the target's even lattices; before them 0.79 % with population 96 and 22,464 sheets"},
     "monkey_saddle": {"error": 0.2910, "how": "the default memetic search, best of 5 seeds x 2,400 sheets"},
 }
 

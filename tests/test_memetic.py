@@ -410,7 +410,8 @@ def test_finds_a_known_axis_aligned_design():
 def test_even_lattices_are_the_textbook_layouts_and_start_the_search():
     """x^2 - y^2 asks for rows on top and columns below at the hand's spacing, every count pair with the
     equal ones first; the paper's hand saddle is among them on both its grids. A cylinder asks for one face,
-    a monkey saddle (no quadric) for none. The first generation holds them, within its size."""
+    a monkey saddle (no quadric) and a target only partly a quadric for none. The first generation holds
+    them, within its size."""
     for n in (25, 50):
         spec = SheetSpec(diameter_voxels=n)
         saddle_like = target_quadric(from_function(lambda x, y: 0.01 * (x ** 2 - y ** 2), spec))
@@ -429,6 +430,9 @@ def test_even_lattices_are_the_textbook_layouts_and_start_the_search():
     cylinder = even_lattices(target_quadric(from_function(lambda x, y: 0.01 * x ** 2, spec)), 5, n)
     assert len(cylinder) == 5 and not any(fiber_mask(f, n).any() for g in cylinder for f in g[1])
     assert even_lattices(target_quadric(from_function(lambda x, y: 0.01 * (x ** 3 - 3 * x * y ** 2), spec)), 5, n) == []
+    # A quadric that explains most of a target but not nearly all (here about 0.8) lays none either.
+    mixed = target_quadric(from_function(lambda x, y: 0.01 * (x * x - y * y) + 0.006 * (x ** 3 - 3 * x * y * y), spec))
+    assert 0.5 < mixed.fit < 0.95 and even_lattices(mixed, 5, n) == []
     turned = target_quadric(from_function(lambda x, y: 0.01 * ((x + y) ** 2 - (x - y) ** 2), spec))
     assert len(even_lattices(turned, 5, n)) == 50  # snapped, then along the diagonals
     # The row and column through the middle of a 15-voxel sheet are the first layout: found at once.
