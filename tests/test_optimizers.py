@@ -118,7 +118,9 @@ def test_compare_runs_the_batched_methods_on_their_budget(tmp_path):
     # The memetic search never simulates a sheet twice, so it spends its budget to the sheet.
     assert rows["memetic"]["evaluations"] == 2 * 48 and rows["ngopt"]["evaluations"] <= 2 * 48
     for r in rows.values():
-        assert len(r["errors"]) == 2 and 0 < r["best_error"] <= r["mean_error"] < 2
+        assert len(r["errors"]) == 2 and 0 <= r["best_error"] <= r["mean_error"] < 2
+    # The 15-voxel saddle is the hand design's shape, an even lattice the memetic search lays first.
+    assert rows["memetic"]["errors"] == [0.0, 0.0] and rows["ngopt"]["best_error"] > 0
     assert "Warning" not in proc.stderr and "Traceback" not in proc.stderr
     # The same command again finds every cell finished: it simulates nothing and prints the same table.
     again = cli("compare", "--quick", "--targets", "saddle", "--methods", "memetic,ngopt", "--budget", "48",
