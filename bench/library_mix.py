@@ -1,10 +1,11 @@
 """How near a library of simulated shapes comes to the held-out targets, by what the library holds.
 
 ``design``'s one-shot answer is the policy's design or the library's nearest shape, whichever is nearer the
-target; the library is the demonstrations, random designs of the training distribution. This study builds
-libraries of equal size from random designs, from lattices (``optim.imitation.lattice_designs``: evenly spaced
-parallel chords along a random quadric's directions) and from half of each, and scores each held-out target
-by its nearest shape, as ``design`` does (the grid's 8 images, offset and tilt removed). Nothing is trained.
+target; the library is the demonstrations, random designs of the training distribution. This study
+simulates as many designs of each kind (those that settle with enough relief are kept): random designs and
+lattices (``optim.imitation.lattice_designs``: evenly spaced parallel chords along a random quadric's
+directions), and a library of half of each as well. It scores each held-out target by its nearest shape, as
+``design`` does (the grid's 8 images, offset and tilt removed). Nothing is trained.
 ``--sizes`` also scores the random library's first so many designs, to see how the nearest shape improves
 with the library's size.
 
@@ -41,7 +42,14 @@ def main() -> None:
     kinds = [k for k in args.kinds.split(",") if k]
     if not kinds or set(kinds) - {"random", "lattice"}:
         p.error(f"--kinds must name random and/or lattice, got {args.kinds!r}")
-    sizes = [int(v) for v in args.sizes.split(",") if v]
+    try:
+        sizes = [int(v) for v in args.sizes.split(",") if v]
+    except ValueError:
+        p.error(f"--sizes must be whole numbers of designs, e.g. 1000,10000, got {args.sizes!r}")
+    if sizes and "random" not in kinds:
+        p.error("--sizes are prefixes of the random library: add random to --kinds")
+    if any(not 1 <= size <= args.sheets for size in sizes):
+        p.error(f"each of --sizes must be between 1 and --sheets ({args.sheets}), got {args.sizes!r}")
     spec, relax = SheetSpec(diameter_voxels=args.diameter), RelaxConfig()
     args.out.mkdir(parents=True, exist_ok=True)
     targets = held_out_set(spec, fibers_per_face=args.fibers, relax=relax, device=args.device)

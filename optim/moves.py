@@ -28,6 +28,9 @@ MOVES = ("nudge", "shift", "snap", "extend", "axis", "redraw", "uniform", "drop"
 GUIDED = ("add", "add_axis", "remove")
 # The share of a target that its best quadric must explain for ``even_lattices`` to lay its textbook layouts.
 EVEN_FIT = 0.95
+# How far (degrees) the quadric's directions may lie from the axes for ``even_lattices`` to try rows and
+# columns before chords along those directions.
+SNAP_DEGREES = 15.0
 
 
 def inert_fiber(n: int) -> np.ndarray:
@@ -245,13 +248,17 @@ def lattice_design(rng: np.random.Generator, quadric: Quadric, k: int, n: int) -
 def even_lattices(quadric: Quadric, k: int, n: int) -> list[np.ndarray]:
     """Every layout of evenly spaced full chords that the target's best quadric asks for, in the order to
     try them: the textbook designs, one sheet each, where ``lattice_design`` draws a random spread and
-    offset. ``count`` chords on a face lie at i n / (count + 1), i = 1..count, across the grid, as a
-    designer spaces them by hand (the paper's saddle is rows 12, 25 and 37 of 50). The top face follows the
-    positive principal curvature and the bottom face the negative one, as in ``lattice_design``; a face
-    with under a sixth of the squared curvatures gets none. Count pairs come in the order of how near their
-    ratio is to the ratio of the two curvatures, the fewer fibers first, every pair with chords snapped to
-    the nearer axis before those along the quadric's own directions (a straight fiber bends the sheet
-    several times as much as a stepped one). None when the quadric explains under ``EVEN_FIT`` of the
+    offset. ``count`` chords on a face are spaced n / (count + 1) apart: as rows or columns at
+    int(i n / (count + 1)), i = 1..count, as a designer spaces them by hand (the paper's saddle is rows 12,
+    25 and 37 of 50), and along the quadric's own directions at the same spacing about the grid's centre.
+    The top face follows the positive principal curvature and the bottom face the negative one, as in
+    ``lattice_design`` (snapped, the top takes the nearer axis and the bottom the other); a face with under
+    a sixth of the squared curvatures gets none. Count pairs come in the order of how near their ratio is
+    to the ratio of the two curvatures, the fewer fibers first. Where the directions lie within
+    ``SNAP_DEGREES`` of the axes, every pair's snapped layout comes before those along the quadric's own
+    directions (a straight fiber bends the sheet several times as much as a stepped one); further off, the
+    quadric's come first, since chords along the wrong axes bend the sheet the wrong way. None when the
+    quadric explains under ``EVEN_FIT`` of the
     target: a sheet bent by a few random fibers is nearly a quadric as often as not (R^2 of 0.8 or more for
     58 % of them on the 25-voxel sheet, 0.95 for 11 %), and there these layouts take sheets from the
     search's other fresh designs and cost it at small budgets (bench/NOTES.md, "The textbook layouts first")."""
@@ -266,11 +273,17 @@ def even_lattices(quadric: Quadric, k: int, n: int) -> list[np.ndarray]:
     pairs = sorted(((a, b) for a in counts[0] for b in counts[1] if a + b),
                    key=lambda p: (abs(np.log(p[0] / p[1]) - ratio) if min(p) else 0.0, sum(p), p))
     thetas = [float(np.arctan2(vectors[1, i], vectors[0, i])) for i in (1, 0)]
-    snapped = [0.0 if abs(np.cos(t)) >= abs(np.sin(t)) else np.pi / 2 for t in thetas]
+    top = 0.0 if abs(np.cos(thetas[0])) >= abs(np.sin(thetas[0])) else np.pi / 2
+    snapped = [top, np.pi / 2 - top]  # perpendicular, as the principal directions are, even at 45 degrees
+    off = abs(np.sin(thetas[0] - top))  # the sine of the directions' angle from the axes (both faces alike)
+    if off < 0.05:
+        families = [snapped]  # the quadric's directions are the axes: its chords are the snapped ones
+    elif off <= np.sin(np.radians(SNAP_DEGREES)):
+        families = [snapped, thetas]
+    else:
+        families = [thetas, snapped]
     out = []
-    for angles in (snapped, thetas):
-        if angles is thetas and all(abs(np.sin(a - s)) < 0.05 for a, s in zip(thetas, snapped)):
-            break  # the quadric's directions are the axes: its chords are the snapped ones
+    for angles in families:
         for pair in pairs:
             genome = np.zeros((2, k, 4), np.int64)
             for face, (theta, count) in enumerate(zip(angles, pair)):

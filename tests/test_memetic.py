@@ -389,8 +389,9 @@ def test_evolve_with_worker_processes_ends_as_without_and_stops_them(tmp_path):
 
 
 def test_finds_a_known_axis_aligned_design():
-    """A row fiber on top and a column fiber below, both off the grid's middle (so neither is an even
-    lattice's chord), two fibers a face to place: the search must find the design itself (under 1 %). Of
+    """A row fiber on top and a column fiber below, both off the grid's middle (so the design is none of
+    the first generation's even lattices), two fibers a face to place: the search must find the design
+    itself (under 1 %). Of
     seeds 0-9, 7 reach it within 480 sheets (0, 1, 4, 5, 7, 8, 9); seed 4 by 48 sheets. The others settle at
     2.8-3.6 %. (Of the row and column through the middle, which the first generation's even lattices hold,
     the search without them found the design at 5 seeds of 10, and without the merge move only at one.)"""
@@ -433,8 +434,16 @@ def test_even_lattices_are_the_textbook_layouts_and_start_the_search():
     # A quadric that explains most of a target but not nearly all (here about 0.8) lays none either.
     mixed = target_quadric(from_function(lambda x, y: 0.01 * (x * x - y * y) + 0.006 * (x ** 3 - 3 * x * y * y), spec))
     assert 0.5 < mixed.fit < 0.95 and even_lattices(mixed, 5, n) == []
-    turned = target_quadric(from_function(lambda x, y: 0.01 * ((x + y) ** 2 - (x - y) ** 2), spec))
-    assert len(even_lattices(turned, 5, n)) == 50  # snapped, then along the diagonals
+    # A saddle turned by 45 degrees: chords along its diagonals come first, then rows over columns (the
+    # snapped faces perpendicular, even where the two axes tie).
+    turned = even_lattices(target_quadric(from_function(lambda x, y: 0.01 * ((x + y) ** 2 - (x - y) ** 2), spec)),
+                           5, n)
+    assert len(turned) == 50
+    top, bottom = (face[0] for face in turned[0])
+    assert abs(top[2] - top[0]) == abs(top[3] - top[1]) and abs(bottom[2] - bottom[0]) == abs(bottom[3] - bottom[1])
+    assert (top[2] - top[0]) * (top[3] - top[1]) * (bottom[2] - bottom[0]) * (bottom[3] - bottom[1]) < 0
+    top, bottom = (face[0] for face in turned[25])
+    assert {top[1] == top[3], bottom[1] == bottom[3]} == {True, False}  # a row over a column, or the reverse
     # The row and column through the middle of a 15-voxel sheet are the first layout: found at once.
     target = simulate(FiberPattern(top=((0, 7, 14, 7),), bottom=((7, 0, 7, 14),)), spec=TINY).top[0]
     evaluator = Evaluator(target, TINY)
@@ -443,7 +452,7 @@ def test_even_lattices_are_the_textbook_layouts_and_start_the_search():
     initial = np.zeros((15, 2, 2, 4), np.int64)
     initial[:, 0, 0] = [(0, r, 14, r) for r in range(15)]
     full = Memetic(MemeticConfig(fibers_per_face=2, population=16, seed=0), initial=initial).start(evaluator)
-    assert full.evaluations == 16
+    assert full.evaluations == 16 and full.best_errors[0] < 1e-9  # the one slot left holds the first layout
 
 
 def test_bad_settings_are_clear_errors():

@@ -120,7 +120,7 @@ def test_compare_runs_the_batched_methods_on_their_budget(tmp_path):
     for r in rows.values():
         assert len(r["errors"]) == 2 and 0 <= r["best_error"] <= r["mean_error"] < 2
     # The 15-voxel saddle is the hand design's shape, an even lattice the memetic search lays first.
-    assert rows["memetic"]["errors"] == [0.0, 0.0] and rows["ngopt"]["best_error"] > 0
+    assert max(rows["memetic"]["errors"]) < 1e-9 and rows["ngopt"]["best_error"] > 0
     assert "Warning" not in proc.stderr and "Traceback" not in proc.stderr
     # The same command again finds every cell finished: it simulates nothing and prints the same table.
     again = cli("compare", "--quick", "--targets", "saddle", "--methods", "memetic,ngopt", "--budget", "48",
