@@ -258,10 +258,10 @@ def even_lattices(quadric: Quadric, k: int, n: int) -> list[np.ndarray]:
     ``SNAP_DEGREES`` of the axes, every pair's snapped layout comes before those along the quadric's own
     directions (a straight fiber bends the sheet several times as much as a stepped one); further off, the
     quadric's come first, since chords along the wrong axes bend the sheet the wrong way. None when the
-    quadric explains under ``EVEN_FIT`` of the
-    target: a sheet bent by a few random fibers is nearly a quadric as often as not (R^2 of 0.8 or more for
-    58 % of them on the 25-voxel sheet, 0.95 for 11 %), and there these layouts take sheets from the
-    search's other fresh designs and cost it at small budgets (bench/NOTES.md, "The textbook layouts first")."""
+    quadric explains under ``EVEN_FIT`` of the target: a sheet bent by a few random fibers is nearly a
+    quadric as often as not (R^2 of 0.8 or more for 58 % of them on the 25-voxel sheet, 0.95 for 11 %), and
+    there these layouts take sheets from the search's other fresh designs and cost it at small budgets
+    (bench/NOTES.md, "The textbook layouts first")."""
     values, vectors = quadric.values, quadric.vectors
     squares = float((values ** 2).sum())
     inert = inert_fiber(n)
