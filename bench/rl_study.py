@@ -61,6 +61,7 @@ from envs.targets import TargetDistribution, random_designs  # noqa: E402
 from optim.amortized import (  # noqa: E402
     mask_designs,
     nearest_designs,
+    one_batch,
     one_shot,
     refine,
     refine_population,
@@ -297,6 +298,13 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
         one_shot(model, meta, [t.heights], device=args.device)
         singles.append(time.perf_counter() - t1)
     study.update(one_shot_batch_s=batch_s, one_shot_single_s=singles, rows=[])
+    # The best of one batch of candidates a target (``optim.amortized.one_batch``), all targets' batches simulated
+    # together; then one target's alone, as a user asks for it, timed.
+    batched = one_batch(policy, model, meta, [t.heights for t in targets], args.batch, device=args.device) \
+        if args.batch > 1 else None
+    if batched is not None:
+        study["batch_single_s"] = [one_batch(policy, model, meta, [t.heights], args.batch, device=args.device)[0]
+                                   ["total_s"] for t in targets[:3]]
     population = refine_population(args.refine)
     # The imitation's demonstrations, if any: each target's nearest shapes, nothing simulated.
     t0 = time.perf_counter()
@@ -317,6 +325,9 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
         if near is not None:
             entry["library"] = float(near[i][1][0])
             entry["either"] = min(entry["library"], entry["one_shot"])
+        if batched is not None:
+            entry.update(batch=batched[i]["error"], batch_source=batched[i]["source"],
+                         batch_sheets=batched[i]["sheets"])
         t1 = time.perf_counter()
         found = refine(folder / "refine" / t.name, path, model, meta, budget=args.refine, device=args.device,
                        resume=(folder / "refine" / t.name).exists(), progress=False,
@@ -353,6 +364,9 @@ def table(study: dict, args) -> str:
                 f"{study['library_s']:.2f} s"),
                ("the better of the two", "either", 1, f"{single + study['library_s']:.2f} s")]
               if "library_s" in study else []),
+            *([(f"the best of one batch of {args.batch} (the policy's design and samples, the textbook layouts, "
+                "the mask net's decodes) and the library's nearest", "batch", args.batch,
+                f"{np.median(study['batch_single_s']):.2f} s")] if "batch_single_s" in study else []),
             (f"policy + {args.refine} sheets of memetic", "refined", args.refine, f"{stat('refined_s'):.1f} s"),
             (f"memetic from scratch, {args.refine} sheets (the refinement's settings)", "scratch_short", args.refine,
              "in lockstep"),
@@ -363,6 +377,9 @@ def table(study: dict, args) -> str:
         lines.append(f"| {label} | {sheets} | {stat(key):.2%} | {stat(key, how=np.median):.2%} | "
                      f"{stat(key, unseen):.2%} | {seconds} |")
     ratio = stat("one_shot") / stat("scratch")
+    if "batch_single_s" in study:
+        lines += ["", f"one batch of {args.batch}: {stat('batch') / stat('scratch'):.2f}x memetic at {args.search} "
+                      f"in {np.median(study['batch_single_s']):.2f} s a target"]
     refined, scratch = stat("refined"), stat("scratch")
     lines += ["", f"goals: one-shot within 1.5x of memetic at {args.search}: {ratio:.2f}x "
                   f"({'met' if ratio <= 1.5 else 'not met'}); policy + {args.refine} at least as good: "
@@ -387,6 +404,7 @@ def main():
     ap.add_argument("--validation", type=int, default=24)
     ap.add_argument("--per-family", type=int, default=2, help="held-out targets per family (6 families)")
     ap.add_argument("--refine", type=int, default=100)
+    ap.add_argument("--batch", type=int, default=64, help="the one-batch design's sheets a target (1: none)")
     ap.add_argument("--search", type=int, default=2400)
     ap.add_argument("--work", type=Path, help="run folders (default OUT/work)")
     ap.add_argument("--deadline-s", type=float, default=0,
@@ -412,7 +430,7 @@ def main():
     if args.smoke:
         for key, value in dict(diameter=15, reference_diameter=25, rank_designs=6, envs=8, pool_size=8,
                                ablation_sheets=16, sheets=24, eval_every=8, checkpoint_every=8, validation=3,
-                               per_family=1, refine=10, search=48).items():
+                               per_family=1, refine=10, search=48, batch=8).items():
             setattr(args, key, value)
     args.out.mkdir(parents=True, exist_ok=True)
     args.work = args.work or args.out / "work"

@@ -377,13 +377,15 @@ def cmd_design(args) -> int:
     if args.held_out:
         if args.out is None:
             raise ValueError("--held-out writes a folder of results: give it with --out DIR")
-        held_out_report(args.policy, args.out, refine_sheets=args.refine or 0, seed=args.seed,
+        held_out_report(args.policy, args.out, refine_sheets=args.refine or 0, batch=args.batch, seed=args.seed,
                         device=device, resume=args.resume)
         print((args.out / "held_out.md").read_text())
         print(f"results in {args.out}/ (held_out.json, held_out.md, held_out.png, targets/*.npy"
               + (", refine/*/)" if args.refine else ")"))
         return 0
     check_output_file(args.out)
+    if args.batch != 1 and args.refine is not None:
+        raise ValueError("--batch is for the one-shot design; --refine runs a search with its own generations")
     if args.run is not None and args.refine is None:
         raise ValueError("--run names the refinement's run folder: it goes with --refine SHEETS")
     if args.refine is not None:
@@ -405,11 +407,14 @@ def cmd_design(args) -> int:
               f"(the policy's design among them): {found['best_error']:.2%}")
         print(f"the search's run folder: {args.run}/ (best.json, heights.png, fibers.png, error.png, policy.json)")
     else:
-        result = design(args.policy, args.target, device=device)
+        result = design(args.policy, args.target, batch=args.batch, seed=args.seed, device=device)
+        if args.batch > 1:
+            print(f"the policy's own design: {result['policy_error']:.2%}; the best of one batch of "
+                  f"{result['sheets']} sheets: the {result['source']} design")
         if "library_error" in result:
             print(f"the library's nearest design: {result['library_error']:.2%}; "
-                  + ("it is better than the policy's, so it is the design given"
-                     if result["source"] == "library" else "the policy's design is better"))
+                  + ("it is better than the simulated ones, so it is the design given"
+                     if result["source"] == "library" else "the simulated design is better"))
         print(f"design in {result['design_s'] * 1e3:.1f} ms, simulated error {result['error']:.2%}"
               + ("" if "error_eq1" not in result else
                  f" with the offset and tilt to the target removed (the literal Eq. 1: {result['error_eq1']:.2%})")
@@ -625,6 +630,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--refine", type=int, metavar="SHEETS",
                    help="refine the policy's design with the default optimizer (memetic) for this many sheets, "
                         "the policy's design among them")
+    d.add_argument("--batch", type=int, default=1, metavar="SHEETS",
+                   help="simulate this many candidates together and give the best (the policy's "
+                        "design and samples of it, the target's textbook layouts, the mask net's decodes); on a "
+                        "CUDA machine 64 cost about what one does (default 1: the policy's design); with --held-out a "
+                        "column of its own, and not with --target and --refine")
     d.add_argument("--run", type=Path, help="with --refine and --target: the search's run folder")
     d.add_argument("--seed", type=int, default=0, help="seed of the refinement and of the policy's samples (0)")
     d.add_argument("--resume", action="store_true", help="continue an interrupted refinement")

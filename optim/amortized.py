@@ -158,28 +158,93 @@ def nearest_designs(policy_path, model, meta: dict, targets, count: int = 1, *, 
     return library_designs(library, policy_envs(model, meta, targets, device=device, relax=relax), count)
 
 
-def design(policy_path, target, *, device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> dict:
-    """One deterministic episode of the policy for ``target``: the design, its error, and the time taken."""
-    model, meta = load_policy(policy_path)
-    shot = one_shot(model, meta, [target], device=device, relax=relax)
-    row = shot["rows"][0]
-    out = {k: row[k] for k in ("error", "design", "converged", "align") if k in row}
-    if "error_eq1" in row:
-        out["error_eq1"] = row["error_eq1"]
-    out = {**out, "source": "policy", "design_s": shot["policy_s"], "total_s": shot["policy_s"] + shot["simulate_s"],
-           "sheet": shot["sheet"]}
-    t0 = time.perf_counter()
-    near = nearest_designs(policy_path, model, meta, [target], device=device, relax=relax)
-    if near is not None:
-        from .evaluate import genome_to_pattern
+BATCH_LAYOUTS = 0.25  # of a batch: the target quadric's textbook layouts, at most (they are few)
+BATCH_MASKS = 0.25  # of a batch: the mask net's decodes, where the policy has one
 
-        genomes, errors = near[0]
-        out["library_error"] = float(errors[0])
-        out["total_s"] += time.perf_counter() - t0
-        if errors[0] < out["error"]:  # the library's nearest shape beats the policy's design: it is the answer
-            out.update(error=float(errors[0]), design=genome_to_pattern(genomes[0]).to_dict(), source="library")
-            out.pop("error_eq1", None)
-    return out
+
+def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *, device: str = "cpu",
+                  relax: RelaxConfig = RelaxConfig()) -> tuple[np.ndarray, list[str]]:
+    """One batch's candidates for the target of ``env`` (a ``policy_envs`` env): int64 (m, 2, k, 4), m <= ``batch``
+    distinct sheets, and where each came from. First the policy's deterministic design, then the textbook
+    layouts of the target's best quadric (``moves.even_lattices``, at most ``BATCH_LAYOUTS`` of the batch, none
+    where the quadric explains under ``moves.EVEN_FIT`` of the target), the mask net's decodes
+    (``BATCH_MASKS``, where the policy has a mask net), then samples of the policy (seeded) for the rest.
+    Designs that cover the same voxels are one sheet."""
+    from .memetic import design_key
+    from .moves import even_lattices, target_quadric
+
+    if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
+        raise ValueError(f"--batch takes a number of sheets to simulate together (at least 1), got {batch!r}")
+    n, k = meta["diameter_voxels"], meta["fibers_per_face"]
+    layouts = even_lattices(target_quadric(env.target), k, n)[:int(BATCH_LAYOUTS * batch)]
+    decodes = mask_designs(policy_path, meta, [env.target], int(BATCH_MASKS * batch), seed) if batch > 1 else None
+    decodes = [] if decodes is None else list(decodes[0])
+    samples = policy_designs(model, meta, env.target, max(0, batch - 1 - len(layouts) - len(decodes)), seed,
+                             device=device, relax=relax)
+    order = [(samples[0], "policy"), *((g, "layout") for g in layouts), *((g, "masks") for g in decodes),
+             *((g, "policy sample") for g in samples[1:])]
+    out, sources, seen = [], [], set()
+    for genome, source in order:
+        key = design_key(genome, n)
+        if key not in seen:
+            seen.add(key)
+            out.append(genome)
+            sources.append(source)
+    return np.stack(out).astype(np.int64), sources
+
+
+def one_batch(policy_path, model, meta: dict, targets, batch: int, *, seed: int = 0, device: str = "cpu",
+              relax: RelaxConfig = RelaxConfig()) -> list[dict]:
+    """For each target, the best of ``batch_designs`` (every target's candidates simulated as one batch, so on a
+    GPU a batch of tens costs about what one sheet does) and of the library's nearest shape, which needs no
+    simulation. A row per target: ``error`` (scored as the env scores that target), ``design``, ``source``
+    (policy, layout, masks, policy sample or library), ``sheets`` (simulated), ``policy_error`` (the
+    deterministic design's), ``library_error`` when there is a library, ``error_eq1`` for a user's target, and
+    the times: ``design_s`` (choosing the candidates) and ``total_s`` (everything, the simulation included)."""
+    from .evaluate import genome_to_pattern
+
+    t0 = time.perf_counter()
+    envs = policy_envs(model, meta, targets, device=device, relax=relax)
+    sets = [batch_designs(policy_path, model, meta, env, batch, seed, device=device, relax=relax) for env in envs]
+    t1 = time.perf_counter()
+    patterns = [genome_to_pattern(g) for genomes, _ in sets for g in genomes]
+    result = simulate(patterns, spec=envs[0].spec_sheet, config=relax, device=device)
+    library = library_path(policy_path)
+    near = None if library is None else library_designs(library, envs)
+    rows, start = [], 0
+    for e, (env, (genomes, sources)) in enumerate(zip(envs, sets)):
+        span = slice(start, start + len(genomes))
+        start = span.stop
+        tops, bad = result.top[span], result.diverged[span]
+        errors = np.where(bad, np.inf, simulation_error(tops, env.target, align=env.align))
+        best = int(np.argmin(errors))
+        row = {"error": float(errors[best]), "design": patterns[span][best].to_dict(), "source": sources[best],
+               "sheets": len(genomes), "policy_error": float(errors[0]),
+               "converged": bool(result.converged[span][best]), "align": env.align, "top": tops[best]}
+        if env.align is not None and np.isfinite(errors[best]):  # a user's target: the literal Eq. 1 beside it
+            row["error_eq1"] = float(simulation_error(tops[best], env.target))
+        if near is not None:
+            library, library_error = near[e][0][0], float(near[e][1][0])
+            row["library_error"] = library_error
+            if library_error < row["error"]:  # the library's nearest shape beats every simulated candidate
+                row.update(error=library_error, design=genome_to_pattern(library).to_dict(), source="library",
+                           top=None)
+                row.pop("error_eq1", None)
+        rows.append(row)
+    total = time.perf_counter() - t0
+    for row in rows:
+        row.update(design_s=(t1 - t0) / len(rows), total_s=total / len(rows))
+    return rows
+
+
+def design(policy_path, target, *, batch: int = 1, seed: int = 0, device: str = "cpu",
+           relax: RelaxConfig = RelaxConfig()) -> dict:
+    """The policy's design for ``target`` (``batch`` 1: its deterministic episode; more: the best of
+    ``one_batch``), or the library's nearest design where that is better: the design, its error, the times."""
+    model, meta = load_policy(policy_path)
+    row = one_batch(policy_path, model, meta, [target], batch, seed=seed, device=device, relax=relax)[0]
+    row.pop("top")
+    return {**row, "sheet": _sheet(meta).to_dict()}
 
 
 def policy_designs(model, meta: dict, target, samples: int, seed: int, *, device: str = "cpu",
@@ -268,10 +333,12 @@ def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, de
     return {**summary, "policy_error": policy_error, "policy_design": first}
 
 
-def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, device: str = "cpu",
-                    relax: RelaxConfig = RelaxConfig(), resume: bool = False, progress: bool = True) -> dict:
-    """Score a policy on its held-out set (the model card's definition), one-shot and, with ``refine_sheets``,
-    refined; writes out/held_out.json, held_out.md, held_out.png, targets/NAME.npy and refine/NAME/."""
+def held_out_report(policy_path, out, *, refine_sheets: int = 0, batch: int = 1, seed: int = 0,
+                    device: str = "cpu", relax: RelaxConfig = RelaxConfig(), resume: bool = False,
+                    progress: bool = True) -> dict:
+    """Score a policy on its held-out set (the model card's definition), one-shot, with ``batch`` > 1 as the best
+    of one batch (``one_batch``) and, with ``refine_sheets``, refined; writes out/held_out.json, held_out.md,
+    held_out.png, targets/NAME.npy and refine/NAME/."""
     from envs.held_out import ALIGN, describe, held_out_set
 
     model, meta = load_policy(policy_path)
@@ -303,6 +370,12 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
     t0 = time.perf_counter()
     one_shot(model, meta, [targets[0].heights], device=device, relax=relax)  # one design, as a user would ask
     single_s = time.perf_counter() - t0
+    batched = None
+    if batch > 1:
+        batched = one_batch(policy_path, model, meta, [t.heights for t in targets], batch, seed=seed, device=device,
+                            relax=relax)
+        batch_single_s = one_batch(policy_path, model, meta, [targets[0].heights], batch, seed=seed, device=device,
+                                   relax=relax)[0]["total_s"]
     rows = []
     for i, (t, path, row) in enumerate(zip(targets, paths, shot["rows"])):
         entry = {"name": t.name, "family": t.family, "target": str(path), "one_shot_error": row["error"],
@@ -310,6 +383,10 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
         if library is not None:
             genomes, errors = near[i]
             entry.update(library_error=float(errors[0]), library_design=genome_to_pattern(genomes[0]).to_dict())
+        if batched is not None:
+            b = batched[i]
+            entry.update(batch_error=b["error"], batch_design=b["design"], batch_source=b["source"],
+                         batch_sheets=b["sheets"])
         if refine_sheets:
             found = refine(out / "refine" / t.name, str(path), model, meta, budget=refine_sheets, seed=seed,
                            device=device, relax=relax, resume=resume and (out / "refine" / t.name).exists(),
@@ -329,6 +406,9 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
                "one_shot_single_s": single_s}
     if refine_sheets:
         summary["refined"] = _stats([r["refined_error"] for r in rows], rows)
+    if batched is not None:
+        summary.update(batch=_stats([r["batch_error"] for r in rows], rows), batch_sheets=batch,
+                       batch_single_s=batch_single_s)
     if library is not None:
         summary.update(library=_stats([r["library_error"] for r in rows], rows), library_path=str(library),
                        library_s=library_s)
@@ -341,11 +421,17 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, seed: int = 0, 
     n = meta["diameter_voxels"]
     tops, errors = [[r["top"] for r in shot["rows"]]], [[r["one_shot_error"] for r in rows]]
     patterns = [[FiberPattern.from_dict(r["one_shot_design"], n) for r in rows]]
+    if batched is not None:  # a library design's shape is in the library: simulate the few that won
+        tops.append([b["top"] if b["top"] is not None else
+                     simulate(b["design"], spec=_sheet(meta), config=relax, device=device).top[0] for b in batched])
+        errors.append([r["batch_error"] for r in rows])
+        patterns.append([FiberPattern.from_dict(r["batch_design"], n) for r in rows])
     if refine_sheets:
         tops.append([np.load(out / "refine" / t.name / "best_heights.npz")["heights"][0] for t in targets])
         errors.append([r["refined_error"] for r in rows])
         patterns.append([FiberPattern.from_dict(r["refined_design"], n) for r in rows])
-    columns = ["one-shot"] + ([f"policy + {refine_sheets} sheets"] if refine_sheets else [])
+    columns = ["one-shot"] + ([f"best of {batch}"] if batched is not None else []) \
+        + ([f"policy + {refine_sheets} sheets"] if refine_sheets else [])
     target_rows(out / "held_out.png", [t.heights for t in targets], tops, [t.name for t in targets], columns, errors,
                 patterns)
     return summary
@@ -364,6 +450,8 @@ def held_out_markdown(summary: dict) -> str:
     refined, lib = summary["refine_sheets"], "library" in summary
     columns = [("one-shot", "one_shot_error", "one_shot")]
     columns += [("library's nearest", "library_error", "library")] if lib else []
+    if "batch" in summary:
+        columns.append((f"best of one batch of {summary['batch_sheets']}", "batch_error", "batch"))
     columns += [(f"policy + {refined} sheets", "refined_error", "refined")] if refined else []
     lines = [f"# Held-out targets ({len(summary['rows'])}, scored with offset and tilt removed)", "",
              "| target | " + " | ".join(c[0] for c in columns) + " |", "|---|" + "---|" * len(columns)]
@@ -372,6 +460,9 @@ def held_out_markdown(summary: dict) -> str:
     lines.append("| **mean** | " + " | ".join(f"**{summary[c[2]]['mean_error']:.2%}**" for c in columns) + " |")
     lines += ["", f"One-shot: {summary['one_shot_single_s']:.2f} s for one design with its simulation; "
                   f"{summary['one_shot_batch_s']:.2f} s for all {len(summary['rows'])} as one batch."]
+    if "batch" in summary:
+        lines.append(f"One batch: {summary['batch_single_s']:.2f} s for one target's {summary['batch_sheets']} "
+                     "candidates with their simulation, the library's nearest among them.")
     if lib:
         lines.append(f"Library: the design among {summary['library_path']}'s whose settled shape is nearest the "
                      f"target, {summary['library_s'] * 1e3:.0f} ms a target, nothing simulated.")

@@ -160,12 +160,21 @@ def test_bad_imitation_settings_are_a_clear_error():
         ImitationConfig(sheets=4, time_limit_s=0)
 
 
-def test_train_imitates_before_reinforcement_learning(tmp_path):
-    config = RLConfig(num_envs=4, checkpoint_every=8, pool_size=4, held_out_per_family=1)
-    imitation = ImitationConfig(sheets=8, epochs=2, min_relief=0.0)
-    masks = MaskConfig(epochs=2, width=8)
-    train(tmp_path / "run", "distribution", budget=8, spec=TINY, config=config, progress=False, imitation=imitation,
-          masks=masks)
+IMITATED = dict(config=RLConfig(num_envs=4, checkpoint_every=8, pool_size=4, held_out_per_family=1),
+                imitation=ImitationConfig(sheets=8, epochs=2, min_relief=0.0), masks=MaskConfig(epochs=2, width=8))
+
+
+@pytest.fixture(scope="module")
+def imitated(tmp_path_factory):
+    """A run of ``train --imitation`` with its mask net: the policy, the library and the mask net beside it."""
+    run = tmp_path_factory.mktemp("imitated") / "run"
+    train(run, "distribution", budget=8, spec=TINY, progress=False, **IMITATED)
+    return run
+
+
+def test_train_imitates_before_reinforcement_learning(imitated, tmp_path):
+    config, imitation, masks = IMITATED["config"], IMITATED["imitation"], IMITATED["masks"]
+    (tmp_path / "run").symlink_to(imitated, target_is_directory=True)
     card = json.loads((tmp_path / "run" / "model_seed0.card.json").read_text())
     # The mask net trained on the same demonstrations, kept beside the policy.
     assert card["masks"]["file"] == "masks_seed0.pt" and len(card["masks"]["epochs"]) == 2
@@ -250,3 +259,52 @@ def test_lattice_designs_are_parallel_chords_and_a_bad_share_is_refused():
     assert faces > 40
     with pytest.raises(ValueError, match="lattices must be a share"):
         demonstrations(4, 5, SheetSpec(diameter_voxels=n), RelaxConfig(), "cpu", 0, lattices=1.5)
+
+
+def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated, tmp_path, capsys):
+    from fibersheet.cli import main
+    from optim.amortized import batch_designs, one_batch, policy_envs
+
+    policy = imitated / "model_seed0.zip"
+    model, meta = load_policy(policy)
+    # A target that a textbook layout makes exactly: rows 3, 7 and 11 on top over those columns below (the even
+    # spacing int(i 15 / 4)), two spare fibers a face off the disc, as the layouts lay them.
+    spare = [[0, 0, 0, 0]] * 2
+    hand = {"top": [[0, r, 14, r] for r in (3, 7, 11)] + spare, "bottom": [[r, 0, r, 14] for r in (3, 7, 11)] + spare}
+    np.save(tmp_path / "hand.npy", simulate(hand, spec=TINY).top[0])
+    target = str(tmp_path / "hand.npy")
+    env = policy_envs(model, meta, [target])[0]
+    genomes, sources = batch_designs(policy, model, meta, env, 16, seed=3)
+    # The policy's own design first, then at most a quarter layouts and a quarter decodes, samples for the rest;
+    # no two the same sheet.
+    assert sources[0] == "policy" and sources.count("layout") == 4 and sources.count("masks") <= 4
+    assert len(genomes) <= 16 and set(sources) <= {"policy", "layout", "masks", "policy sample"}
+    keys = {genome_to_pattern(g).mask("top", N).tobytes() + genome_to_pattern(g).mask("bottom", N).tobytes()
+            for g in genomes}
+    assert len(keys) == len(genomes)
+    rows = one_batch(policy, model, meta, [target, target], 16, seed=3)
+    alone = one_batch(policy, model, meta, [target], 16, seed=3)[0]
+    single = one_batch(policy, model, meta, [target], 1)[0]
+    # The layout that made the target is among the candidates and is found exactly; a sheet settles as it does
+    # in any batch, so the two targets' rows and the target alone agree, and one of 1 is the policy's design.
+    assert rows[0]["error"] < 1e-9 and rows[0]["source"] == "layout" and rows[0]["sheets"] == len(genomes)
+    assert rows[0]["design"] == alone["design"] == rows[1]["design"]
+    assert rows[0]["policy_error"] == pytest.approx(single["policy_error"], rel=1e-9)
+    shot = one_shot(model, meta, [target])["rows"][0]
+    assert single["sheets"] == 1 and single["policy_error"] == pytest.approx(shot["error"], rel=1e-9)
+    assert single["error"] == min(single["policy_error"], single["library_error"])
+    # The command line gives the best of a batch, and refuses a batch it cannot run.
+    out = tmp_path / "batch.json"
+    assert main(["design", "--policy", str(policy), "--target", target, "--batch", "16", "--seed", "3",
+                 "--out", str(out)]) == 0
+    assert "the best of one batch" in capsys.readouterr().out
+    assert json.loads(out.read_text())["error"] < 1e-9
+    for bad, message in ((["--batch", "0"], "at least 1"), (["--batch", "4", "--refine", "10", "--run", "r"],
+                                                            "--batch is for the one-shot design")):
+        assert main(["design", "--policy", str(policy), "--target", target, *bad]) == 2
+        assert message in capsys.readouterr().err
+    # The held-out report gives the batch its own column, no worse than the one-shot design on any target.
+    report = held_out_report(policy, tmp_path / "held", batch=8, progress=False)
+    assert report["batch_sheets"] == 8 and report["batch_single_s"] > 0
+    assert all(r["batch_error"] <= min(r["one_shot_error"], r["library_error"]) + 1e-12 for r in report["rows"])
+    assert "best of one batch of 8" in (tmp_path / "held" / "held_out.md").read_text()

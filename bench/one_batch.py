@@ -1,0 +1,73 @@
+"""How the best of one batch (``optim.amortized.one_batch``) improves with the batch's size, on a policy's
+held-out set: for each size, the mean error, where the winners came from, and one target's time alone with its
+simulation (median of three, warm).
+
+    python bench/one_batch.py --policy RUN/model_seed0.zip --sizes 1,16,64,256 --device cuda --out DIR
+
+DIR/one_batch.json holds every target's error and source per size; the last lines printed are the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rl_study import device_name  # noqa: E402
+
+from envs.held_out import describe, held_out_set  # noqa: E402
+from optim.amortized import _sheet, one_batch  # noqa: E402
+from optim.policy import load_policy  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", type=Path, required=True)
+    ap.add_argument("--sizes", default="1,16,64,256", help="comma-separated batch sizes (default %(default)s)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args()
+    try:
+        sizes = [int(s) for s in args.sizes.split(",")]
+    except ValueError:
+        ap.error(f"--sizes takes comma-separated batch sizes, got {args.sizes!r}")
+    if not sizes or min(sizes) < 1:
+        ap.error(f"--sizes: every batch is at least 1 sheet, got {args.sizes!r}")
+    model, meta = load_policy(args.policy)
+    held = meta.get("held_out") or describe(2, 2024)
+    targets = held_out_set(_sheet(meta), per_family=held["per_family"], seed=held["seed"],
+                           fibers_per_face=meta["fibers_per_face"], device=args.device)
+    heights = [t.heights for t in targets]
+    one_batch(args.policy, model, meta, heights[:1], max(sizes), seed=args.seed, device=args.device)  # warm up
+    out = {"device": args.device, "device_name": device_name(args.device), "policy": str(args.policy),
+           "targets": [t.name for t in targets], "rows": {}}
+    for size in sizes:
+        rows = one_batch(args.policy, model, meta, heights, size, seed=args.seed, device=args.device)
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            one_batch(args.policy, model, meta, heights[:1], size, seed=args.seed, device=args.device)
+            times.append(time.perf_counter() - t0)
+        out["rows"][size] = {"errors": [r["error"] for r in rows], "sources": [r["source"] for r in rows],
+                             "sheets": [r["sheets"] for r in rows], "single_s": float(np.median(times))}
+        print(f"batch {size}: {np.mean(out['rows'][size]['errors']):.2%}", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "one_batch.json").write_text(json.dumps(out, indent=1))
+    print(f"\n{len(targets)} held-out targets, {out['device_name']}\n")
+    print("| batch | mean error | median | winners (source: targets) | one target alone |")
+    print("|---|---|---|---|---|")
+    for size, row in out["rows"].items():
+        won = {s: row["sources"].count(s) for s in dict.fromkeys(row["sources"])}
+        print(f"| {size} | {np.mean(row['errors']):.2%} | {np.median(row['errors']):.2%} | "
+              f"{', '.join(f'{s}: {c}' for s, c in won.items())} | {row['single_s']:.2f} s |")
+
+
+if __name__ == "__main__":
+    main()
