@@ -1,10 +1,11 @@
-"""How the best of one batch (``optim.amortized.one_batch``) improves with the batch's size, on a policy's
-held-out set: for each size, the mean error, where the winners came from, and one target's time alone with its
-simulation (median of three, warm).
+"""How the best of one batch (``optim.amortized.one_batch``) improves with the batch's size and the share of
+the library's crossed designs, on a policy's held-out set: for each setting, the mean error, where the
+winners came from, and one target's time alone with its simulation (median of three, warm).
 
-    python bench/one_batch.py --policy RUN/model_seed0.zip --sizes 1,16,64,256 --device cuda --out DIR
+    python bench/one_batch.py --policy RUN/model_seed0.zip --sizes 1,16,64,256 --crosses 0,0.25 --device cuda \
+        --out DIR
 
-DIR/one_batch.json holds every target's error and source per size; the last lines printed are the table.
+DIR/one_batch.json holds every target's error and source per setting; the last lines printed are the table.
 """
 
 from __future__ import annotations
@@ -30,14 +31,19 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", type=Path, required=True)
     ap.add_argument("--sizes", default="1,16,64,256", help="comma-separated batch sizes (default %(default)s)")
+    ap.add_argument("--crosses", default="0.25",
+                    help="comma-separated shares of the batch for the library's crossed designs (default %(default)s)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     try:
         sizes = [int(s) for s in args.sizes.split(",")]
+        shares = [float(c) for c in args.crosses.split(",")]
     except ValueError:
-        ap.error(f"--sizes takes comma-separated batch sizes, got {args.sizes!r}")
+        ap.error(f"--sizes and --crosses take comma-separated numbers, got {args.sizes!r} and {args.crosses!r}")
+    if not all(0 <= c <= 1 for c in shares):
+        ap.error(f"--crosses: shares of a batch lie in [0, 1], got {args.crosses!r}")
     if not sizes or min(sizes) < 1:
         ap.error(f"--sizes: every batch is at least 1 sheet, got {args.sizes!r}")
     model, meta = load_policy(args.policy)
@@ -49,15 +55,19 @@ def main():
     out = {"device": args.device, "device_name": device_name(args.device), "policy": str(args.policy),
            "targets": [t.name for t in targets], "rows": {}}
     for size in sizes:
-        rows = one_batch(args.policy, model, meta, heights, size, seed=args.seed, device=args.device)
-        times = []
-        for _ in range(3):
-            t0 = time.perf_counter()
-            one_batch(args.policy, model, meta, heights[:1], size, seed=args.seed, device=args.device)
-            times.append(time.perf_counter() - t0)
-        out["rows"][size] = {"errors": [r["error"] for r in rows], "sources": [r["source"] for r in rows],
-                             "sheets": [r["sheets"] for r in rows], "single_s": float(np.median(times))}
-        print(f"batch {size}: {np.mean(out['rows'][size]['errors']):.2%}", flush=True)
+        for share in shares:
+            rows = one_batch(args.policy, model, meta, heights, size, seed=args.seed, crosses=share,
+                             device=args.device)
+            times = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                one_batch(args.policy, model, meta, heights[:1], size, seed=args.seed, crosses=share,
+                          device=args.device)
+                times.append(time.perf_counter() - t0)
+            label = f"{size}, crosses {share:g}"
+            out["rows"][label] = {"errors": [r["error"] for r in rows], "sources": [r["source"] for r in rows],
+                                  "sheets": [r["sheets"] for r in rows], "single_s": float(np.median(times))}
+            print(f"batch {label}: {np.mean(out['rows'][label]['errors']):.2%}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "one_batch.json").write_text(json.dumps(out, indent=1))
     print(f"\n{len(targets)} held-out targets, {out['device_name']}\n")

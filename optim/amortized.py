@@ -160,16 +160,36 @@ def nearest_designs(policy_path, model, meta: dict, targets, count: int = 1, *, 
 
 BATCH_LAYOUTS = 0.25  # of a batch: the target quadric's textbook layouts, at most (they are few)
 BATCH_MASKS = 0.25  # of a batch: the mask net's decodes, where the policy has one
+BATCH_CROSSES = 0.25  # of a batch, at most: the library's nearest designs with their faces crossed
 
 
-def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *, device: str = "cpu",
+def cross_sources(count: int) -> int:
+    """How many of the library's nearest designs ``crossed_faces`` crosses for ``count`` designs: the fewest m
+    with m (m - 1) ordered pairs >= count."""
+    return int(np.ceil((1 + np.sqrt(1 + 4 * count)) / 2 - 1e-9))
+
+
+def crossed_faces(nearest: np.ndarray, count: int) -> list[np.ndarray]:
+    """Up to ``count`` designs that take the top face of one of ``nearest`` (j, 2, k, 4), best first, and the
+    bottom face of another: the pairs of the fewest designs that give ``count``, the pairs of better designs
+    first. Each face bends the sheet its own way, so two near designs can each bring the face the other lacks
+    (bench/NOTES.md, "One batch of candidates")."""
+    m = min(len(nearest), cross_sources(count))
+    pairs = sorted(((a, b) for a in range(m) for b in range(m) if a != b), key=lambda p: (p[0] + p[1], p))
+    return [np.stack([nearest[a][0], nearest[b][1]]) for a, b in pairs[:count]]
+
+
+def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *, nearest: np.ndarray | None = None,
+                  crosses: float = BATCH_CROSSES, device: str = "cpu",
                   relax: RelaxConfig = RelaxConfig()) -> tuple[np.ndarray, list[str]]:
     """One batch's candidates for the target of ``env`` (a ``policy_envs`` env): int64 (m, 2, k, 4), m <= ``batch``
     distinct sheets, and where each came from. First the policy's deterministic design, then the textbook
     layouts of the target's best quadric (``moves.even_lattices``, at most ``BATCH_LAYOUTS`` of the batch, none
     where the quadric explains under ``moves.EVEN_FIT`` of the target), the mask net's decodes
-    (``BATCH_MASKS``, where the policy has a mask net), then samples of the policy (seeded) for the rest.
-    Designs that cover the same voxels are one sheet."""
+    (``BATCH_MASKS``, where the policy has a mask net), with ``nearest`` (the library's nearest designs, best
+    first) their faces crossed (``crossed_faces``, a ``crosses`` share at most), then samples of the policy
+    (seeded) for the rest. Designs that cover the same voxels are one sheet, and none is one of ``nearest``,
+    whose shapes the library holds."""
     from .memetic import design_key
     from .moves import even_lattices, target_quadric
 
@@ -179,11 +199,13 @@ def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *,
     layouts = even_lattices(target_quadric(env.target), k, n)[:int(BATCH_LAYOUTS * batch)]
     decodes = mask_designs(policy_path, meta, [env.target], int(BATCH_MASKS * batch), seed) if batch > 1 else None
     decodes = [] if decodes is None else list(decodes[0])
-    samples = policy_designs(model, meta, env.target, max(0, batch - 1 - len(layouts) - len(decodes)), seed,
-                             device=device, relax=relax)
-    order = [(samples[0], "policy"), *((g, "layout") for g in layouts), *((g, "masks") for g in decodes),
-             *((g, "policy sample") for g in samples[1:])]
-    out, sources, seen = [], [], set()
+    crossed = [] if nearest is None else crossed_faces(nearest, int(crosses * batch))
+    samples = policy_designs(model, meta, env.target, max(0, batch - 1 - len(layouts) - len(decodes) - len(crossed)),
+                             seed, device=device, relax=relax)
+    order = [*((g, "layout") for g in layouts), *((g, "masks") for g in decodes),
+             *((g, "crossed library") for g in crossed), *((g, "policy sample") for g in samples[1:])]
+    out, sources = [samples[0]], ["policy"]
+    seen = {design_key(g, n) for g in [samples[0], *([] if nearest is None else nearest)]}
     for genome, source in order:
         key = design_key(genome, n)
         if key not in seen:
@@ -193,24 +215,25 @@ def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *,
     return np.stack(out).astype(np.int64), sources
 
 
-def one_batch(policy_path, model, meta: dict, targets, batch: int, *, seed: int = 0, device: str = "cpu",
-              relax: RelaxConfig = RelaxConfig()) -> list[dict]:
+def one_batch(policy_path, model, meta: dict, targets, batch: int, *, seed: int = 0, crosses: float = BATCH_CROSSES,
+              device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> list[dict]:
     """For each target, the best of ``batch_designs`` (every target's candidates simulated as one batch, so on a
     GPU a batch of tens costs about what one sheet does) and of the library's nearest shape, which needs no
     simulation. A row per target: ``error`` (scored as the env scores that target), ``design``, ``source``
-    (policy, layout, masks, policy sample or library), ``sheets`` (simulated), ``policy_error`` (the
+    (policy, layout, masks, crossed library, policy sample or library), ``sheets`` (simulated), ``policy_error`` (the
     deterministic design's), ``library_error`` when there is a library, ``error_eq1`` for a user's target, and
     the times: ``design_s`` (choosing the candidates) and ``total_s`` (everything, the simulation included)."""
     from .evaluate import genome_to_pattern
 
     t0 = time.perf_counter()
     envs = policy_envs(model, meta, targets, device=device, relax=relax)
-    sets = [batch_designs(policy_path, model, meta, env, batch, seed, device=device, relax=relax) for env in envs]
+    library = library_path(policy_path)
+    near = None if library is None else library_designs(library, envs, cross_sources(int(crosses * batch)))
+    sets = [batch_designs(policy_path, model, meta, env, batch, seed, nearest=None if near is None else near[e][0],
+                          crosses=crosses, device=device, relax=relax) for e, env in enumerate(envs)]
     t1 = time.perf_counter()
     patterns = [genome_to_pattern(g) for genomes, _ in sets for g in genomes]
     result = simulate(patterns, spec=envs[0].spec_sheet, config=relax, device=device)
-    library = library_path(policy_path)
-    near = None if library is None else library_designs(library, envs)
     rows, start = [], 0
     for e, (env, (genomes, sources)) in enumerate(zip(envs, sets)):
         span = slice(start, start + len(genomes))

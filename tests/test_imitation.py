@@ -274,14 +274,21 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
     np.save(tmp_path / "hand.npy", simulate(hand, spec=TINY).top[0])
     target = str(tmp_path / "hand.npy")
     env = policy_envs(model, meta, [target])[0]
-    genomes, sources = batch_designs(policy, model, meta, env, 16, seed=3)
-    # The policy's own design first, then at most a quarter layouts and a quarter decodes, samples for the rest;
-    # no two the same sheet.
+    near = nearest_designs(policy, model, meta, [target], 3)[0][0]
+    genomes, sources = batch_designs(policy, model, meta, env, 16, seed=3, nearest=near)
+    # The policy's own design first, then at most a quarter each of layouts, decodes and the library's designs
+    # with their faces crossed, samples for the rest; no two the same sheet, and none a library design.
     assert sources[0] == "policy" and sources.count("layout") == 4 and sources.count("masks") <= 4
-    assert len(genomes) <= 16 and set(sources) <= {"policy", "layout", "masks", "policy sample"}
-    keys = {genome_to_pattern(g).mask("top", N).tobytes() + genome_to_pattern(g).mask("bottom", N).tobytes()
-            for g in genomes}
-    assert len(keys) == len(genomes)
+    assert 1 <= sources.count("crossed library") <= 4 and len(genomes) <= 16
+    assert set(sources) <= {"policy", "layout", "masks", "crossed library", "policy sample"}
+    keys = [genome_to_pattern(g).mask("top", N).tobytes() + genome_to_pattern(g).mask("bottom", N).tobytes()
+            for g in [*genomes, *near]]
+    assert len(set(keys)) == len(keys)
+    for genome, source in zip(genomes, sources):
+        if source == "crossed library":  # a face of one of the nearest designs over another's other face
+            tops, bottoms = [i for i, d in enumerate(near) if (d[0] == genome[0]).all()], \
+                [i for i, d in enumerate(near) if (d[1] == genome[1]).all()]
+            assert tops and bottoms and set(tops) != set(bottoms)
     rows = one_batch(policy, model, meta, [target, target], 16, seed=3)
     alone = one_batch(policy, model, meta, [target], 16, seed=3)[0]
     single = one_batch(policy, model, meta, [target], 1)[0]
