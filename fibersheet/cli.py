@@ -632,7 +632,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "the policy's design among them")
     d.add_argument("--batch", type=int, default=1, metavar="SHEETS",
                    help="simulate this many candidates together and give the best (the policy's "
-                        "design and samples of it, the target's textbook layouts, the mask net's decodes); on a "
+                        "design and samples of it, the target's textbook layouts, the mask net's decodes, the "
+                        "library's nearest designs with their faces crossed); on a "
                         "CUDA machine 64 cost about what one does (default 1: the policy's design); with --held-out a "
                         "column of its own, and not with --target and --refine")
     d.add_argument("--run", type=Path, help="with --refine and --target: the search's run folder")
