@@ -145,10 +145,11 @@ def fiber_warnings(pattern: FiberPattern, n: int = 50, first: int = 0) -> list[s
     out = []
     for face in FACES:
         for k, f in enumerate(getattr(pattern, face), start=first):
-            if f[0] == f[2] and f[1] == f[3]:
-                out.append(f"{face} fiber {k} {list(f)} has zero length: a single voxel, not a fiber")
-            elif not fiber_mask(f, n).any():
+            # Off the disc first: that is where the optimizers leave a spare fiber, a point at the grid's corner.
+            if not fiber_mask(f, n).any():
                 out.append(f"{face} fiber {k} {list(f)} misses the {n}-voxel disc and changes nothing")
+            elif f[0] == f[2] and f[1] == f[3]:
+                out.append(f"{face} fiber {k} {list(f)} has zero length: a single voxel, not a fiber")
     return out
 
 

@@ -158,3 +158,14 @@ def test_figures_clip_fibers_share_one_scale_and_say_which_face_is_which(tmp_pat
     for a in panels:
         assert all(float(t).is_integer() for t in a.get_xticks()) and all(float(t).is_integer() for t in a.get_yticks())
     plt.close(fig)
+
+
+def test_fiber_warnings_name_a_spare_fiber_off_the_disc_as_such():
+    from sim.fibers import fiber_warnings
+
+    # The optimizers leave a spare fiber at the grid's corner point, off the disc: it changes nothing, and the
+    # warning says so rather than calling it a one-voxel fiber; a one-voxel fiber on the disc is one.
+    design = FiberPattern(top=((0, 0, 0, 0), (7, 7, 7, 7), (0, 3, 14, 3)), bottom=())
+    lines = fiber_warnings(design, 15, first=1)
+    assert lines == ["top fiber 1 [0, 0, 0, 0] misses the 15-voxel disc and changes nothing",
+                     "top fiber 2 [7, 7, 7, 7] has zero length: a single voxel, not a fiber"]
