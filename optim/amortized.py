@@ -163,6 +163,13 @@ BATCH_MASKS = 0.25  # of a batch: the mask net's decodes, where the policy has o
 BATCH_CROSSES = 0.25  # of a batch, at most: the library's nearest designs with their faces crossed
 
 
+def _check_batch(batch, crosses):
+    if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
+        raise ValueError(f"--batch takes a number of sheets to simulate together (at least 1), got {batch!r}")
+    if not 0 <= crosses <= 1:
+        raise ValueError(f"crosses is a share of the batch in [0, 1], got {crosses!r}")
+
+
 def cross_sources(count: int) -> int:
     """How many of the library's nearest designs ``crossed_faces`` crosses for ``count`` designs: the fewest m
     with m (m - 1) ordered pairs >= count."""
@@ -193,8 +200,7 @@ def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *,
     from .memetic import design_key
     from .moves import even_lattices, target_quadric
 
-    if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
-        raise ValueError(f"--batch takes a number of sheets to simulate together (at least 1), got {batch!r}")
+    _check_batch(batch, crosses)
     n, k = meta["diameter_voxels"], meta["fibers_per_face"]
     layouts = even_lattices(target_quadric(env.target), k, n)[:int(BATCH_LAYOUTS * batch)]
     decodes = mask_designs(policy_path, meta, [env.target], int(BATCH_MASKS * batch), seed) if batch > 1 else None
@@ -225,6 +231,7 @@ def one_batch(policy_path, model, meta: dict, targets, batch: int, *, seed: int 
     the times: ``design_s`` (choosing the candidates) and ``total_s`` (everything, the simulation included)."""
     from .evaluate import genome_to_pattern
 
+    _check_batch(batch, crosses)
     t0 = time.perf_counter()
     envs = policy_envs(model, meta, targets, device=device, relax=relax)
     library = library_path(policy_path)

@@ -284,6 +284,10 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
     keys = [genome_to_pattern(g).mask("top", N).tobytes() + genome_to_pattern(g).mask("bottom", N).tobytes()
             for g in [*genomes, *near]]
     assert len(set(keys)) == len(keys)
+    with pytest.raises(ValueError, match="share of the batch"):
+        batch_designs(policy, model, meta, env, 16, seed=3, nearest=near, crosses=1.5)
+    with pytest.raises(ValueError, match="share of the batch"):
+        one_batch(policy, model, meta, [target], 16, crosses=-0.25)
     for genome, source in zip(genomes, sources):
         if source == "crossed library":  # a face of one of the nearest designs over another's other face
             tops, bottoms = [i for i, d in enumerate(near) if (d[0] == genome[0]).all()], \
