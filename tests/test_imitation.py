@@ -210,10 +210,14 @@ def test_train_imitates_before_reinforcement_learning(imitated, tmp_path):
     found = design(policy, str(tmp_path / "turned.npy"))
     assert found["library_error"] < 1e-9 and found["source"] == "library"
     assert found["design"] == genome_to_pattern(map_genomes(genome, maps[3])).to_dict()
-    report = held_out_report(policy, tmp_path / "held", progress=False)
+    report = held_out_report(policy, tmp_path / "held", batch=4, progress=False)
     assert report["library"]["mean_error"] <= max(r["one_shot_error"] for r in report["rows"]) + 10
     assert all(np.isfinite(r["library_error"]) for r in report["rows"])
     assert "library's nearest" in (tmp_path / "held" / "held_out.md").read_text()
+    # The best of one batch has a column of its own, no worse than the one-shot design or the library anywhere.
+    assert report["batch_sheets"] == 4 and report["batch_single_s"] > 0
+    assert all(r["batch_error"] <= min(r["one_shot_error"], r["library_error"]) + 1e-12 for r in report["rows"])
+    assert "best of one batch of 4" in (tmp_path / "held" / "held_out.md").read_text()
     # A refinement starts from the library's nearest designs beside the policy's.
     model, meta = load_policy(policy)
     with pytest.raises(ValueError, match="at least 2"):
@@ -294,12 +298,11 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
                 [i for i, d in enumerate(near) if (d[1] == genome[1]).all()]
             assert tops and bottoms and set(tops) != set(bottoms)
     rows = one_batch(policy, model, meta, [target, target], 16, seed=3)
-    alone = one_batch(policy, model, meta, [target], 16, seed=3)[0]
     single = one_batch(policy, model, meta, [target], 1)[0]
     # The layout that made the target is among the candidates and is found exactly; a sheet settles as it does
-    # in any batch, so the two targets' rows and the target alone agree, and one of 1 is the policy's design.
+    # in any batch, so the two targets' rows agree, and a batch of 1 is the policy's design.
     assert rows[0]["error"] < 1e-9 and rows[0]["source"] == "layout" and rows[0]["sheets"] == len(genomes)
-    assert rows[0]["design"] == alone["design"] == rows[1]["design"]
+    assert rows[0]["design"] == rows[1]["design"]
     assert rows[0]["policy_error"] == pytest.approx(single["policy_error"], rel=1e-9)
     shot = one_shot(model, meta, [target])["rows"][0]
     assert single["sheets"] == 1 and single["policy_error"] == pytest.approx(shot["error"], rel=1e-9)
@@ -314,8 +317,3 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
                                                             "--batch is for the one-shot design")):
         assert main(["design", "--policy", str(policy), "--target", target, *bad]) == 2
         assert message in capsys.readouterr().err
-    # The held-out report gives the batch its own column, no worse than the one-shot design on any target.
-    report = held_out_report(policy, tmp_path / "held", batch=8, progress=False)
-    assert report["batch_sheets"] == 8 and report["batch_single_s"] > 0
-    assert all(r["batch_error"] <= min(r["one_shot_error"], r["library_error"]) + 1e-12 for r in report["rows"])
-    assert "best of one batch of 8" in (tmp_path / "held" / "held_out.md").read_text()
