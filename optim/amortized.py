@@ -187,13 +187,14 @@ def crossed_faces(nearest: np.ndarray, count: int) -> list[np.ndarray]:
 
 
 def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *, nearest: np.ndarray | None = None,
-                  crosses: float = BATCH_CROSSES, device: str = "cpu",
+                  decodes: np.ndarray | None = None, crosses: float = BATCH_CROSSES, device: str = "cpu",
                   relax: RelaxConfig = RelaxConfig()) -> tuple[np.ndarray, list[str]]:
     """One batch's candidates for the target of ``env`` (a ``policy_envs`` env): int64 (m, 2, k, 4), m <= ``batch``
     distinct sheets, and where each came from. First the policy's deterministic design, then the textbook
     layouts of the target's best quadric (``moves.even_lattices``, at most ``BATCH_LAYOUTS`` of the batch, none
     where the quadric explains under ``moves.EVEN_FIT`` of the target), the mask net's decodes
-    (``BATCH_MASKS``, where the policy has a mask net), with ``nearest`` (the library's nearest designs, best
+    (``BATCH_MASKS``, where the policy has a mask net; ``decodes`` when the caller has drawn them for many
+    targets at once), with ``nearest`` (the library's nearest designs, best
     first) their faces crossed (``crossed_faces``, a ``crosses`` share at most), then samples of the policy
     (seeded) for the rest. Designs that cover the same voxels are one sheet, and none is one of ``nearest``,
     whose shapes the library holds."""
@@ -203,8 +204,10 @@ def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *,
     _check_batch(batch, crosses)
     n, k = meta["diameter_voxels"], meta["fibers_per_face"]
     layouts = even_lattices(target_quadric(env.target), k, n)[:int(BATCH_LAYOUTS * batch)]
-    decodes = mask_designs(policy_path, meta, [env.target], int(BATCH_MASKS * batch), seed) if batch > 1 else None
-    decodes = [] if decodes is None else list(decodes[0])
+    if decodes is None and batch > 1:
+        found = mask_designs(policy_path, meta, [env.target], int(BATCH_MASKS * batch), seed)
+        decodes = None if found is None else found[0]
+    decodes = [] if decodes is None else list(decodes[:int(BATCH_MASKS * batch)])
     crossed = [] if nearest is None else crossed_faces(nearest, int(crosses * batch))
     samples = policy_designs(model, meta, env.target, max(0, batch - 1 - len(layouts) - len(decodes) - len(crossed)),
                              seed, device=device, relax=relax)
@@ -236,8 +239,12 @@ def one_batch(policy_path, model, meta: dict, targets, batch: int, *, seed: int 
     envs = policy_envs(model, meta, targets, device=device, relax=relax)
     library = library_path(policy_path)
     near = None if library is None else library_designs(library, envs, cross_sources(int(crosses * batch)))
+    # The mask net loaded once for every target's decodes.
+    decodes = mask_designs(policy_path, meta, [env.target for env in envs], int(BATCH_MASKS * batch), seed) \
+        if batch > 1 else None
     sets = [batch_designs(policy_path, model, meta, env, batch, seed, nearest=None if near is None else near[e][0],
-                          crosses=crosses, device=device, relax=relax) for e, env in enumerate(envs)]
+                          decodes=None if decodes is None else decodes[e], crosses=crosses, device=device,
+                          relax=relax) for e, env in enumerate(envs)]
     t1 = time.perf_counter()
     patterns = [genome_to_pattern(g) for genomes, _ in sets for g in genomes]
     result = simulate(patterns, spec=envs[0].spec_sheet, config=relax, device=device)
@@ -451,9 +458,12 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, batch: int = 1,
     n = meta["diameter_voxels"]
     tops, errors = [[r["top"] for r in shot["rows"]]], [[r["one_shot_error"] for r in rows]]
     patterns = [[FiberPattern.from_dict(r["one_shot_design"], n) for r in rows]]
-    if batched is not None:  # a library design's shape is in the library: simulate the few that won
-        tops.append([b["top"] if b["top"] is not None else
-                     simulate(b["design"], spec=_sheet(meta), config=relax, device=device).top[0] for b in batched])
+    if batched is not None:  # a library design's shape is in the library: simulate the few that won, together
+        won = [i for i, b in enumerate(batched) if b["top"] is None]
+        again = simulate([batched[i]["design"] for i in won], spec=_sheet(meta), config=relax,
+                         device=device).top if won else []
+        redone = dict(zip(won, again))
+        tops.append([redone.get(i, b["top"]) for i, b in enumerate(batched)])
         errors.append([r["batch_error"] for r in rows])
         patterns.append([FiberPattern.from_dict(r["batch_design"], n) for r in rows])
     if refine_sheets:
