@@ -1,9 +1,9 @@
 """How the best of one batch (``optim.amortized.one_batch``) improves with the batch's size and the share of
-the library's crossed designs, on a policy's held-out set: for each setting, the mean error, where the
+the library's crossed and shifted designs, on a policy's held-out set: for each setting, the mean error, where the
 winners came from, and one target's time alone with its simulation (median of three, warm).
 
-    python bench/one_batch.py --policy RUN/model_seed0.zip --sizes 1,16,64,256 --crosses 0,0.25 --device cuda \
-        --out DIR
+    python bench/one_batch.py --policy RUN/model_seed0.zip --sizes 1,16,64,256 --crosses 0,0.25 --shifts 0,0.25 \
+        --device cuda --out DIR
 
 DIR/one_batch.json holds every target's error and source per setting; the last lines printed are the table.
 """
@@ -33,17 +33,21 @@ def main():
     ap.add_argument("--sizes", default="1,16,64,256", help="comma-separated batch sizes (default %(default)s)")
     ap.add_argument("--crosses", default="0.25",
                     help="comma-separated shares of the batch for the library's crossed designs (default %(default)s)")
+    ap.add_argument("--shifts", default="0.25",
+                    help="comma-separated shares of the batch for the library's designs with a face moved whole "
+                         "(default %(default)s)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     try:
         sizes = [int(s) for s in args.sizes.split(",")]
-        shares = [float(c) for c in args.crosses.split(",")]
+        shares = [(float(c), float(s)) for c in args.crosses.split(",") for s in args.shifts.split(",")]
     except ValueError:
-        ap.error(f"--sizes and --crosses take comma-separated numbers, got {args.sizes!r} and {args.crosses!r}")
-    if not all(0 <= c <= 1 for c in shares):
-        ap.error(f"--crosses: shares of a batch lie in [0, 1], got {args.crosses!r}")
+        ap.error(f"--sizes, --crosses and --shifts take comma-separated numbers, got {args.sizes!r}, "
+                 f"{args.crosses!r} and {args.shifts!r}")
+    if not all(0 <= c <= 1 and 0 <= s <= 1 for c, s in shares):
+        ap.error(f"--crosses and --shifts: shares of a batch lie in [0, 1], got {args.crosses!r} and {args.shifts!r}")
     if not sizes or min(sizes) < 1:
         ap.error(f"--sizes: every batch is at least 1 sheet, got {args.sizes!r}")
     model, meta = load_policy(args.policy)
@@ -54,17 +58,21 @@ def main():
     one_batch(args.policy, model, meta, heights[:1], max(sizes), seed=args.seed, device=args.device)  # warm up
     out = {"device": args.device, "device_name": device_name(args.device), "policy": str(args.policy),
            "targets": [t.name for t in targets], "rows": {}}
+    done = set()
     for size in sizes:
-        for share in shares:
-            rows = one_batch(args.policy, model, meta, heights, size, seed=args.seed, crosses=share,
+        for cross, shift in shares:
+            if (size, int(cross * size), int(shift * size)) in done:  # the same batch: a share rounds to as many
+                continue
+            done.add((size, int(cross * size), int(shift * size)))
+            rows = one_batch(args.policy, model, meta, heights, size, seed=args.seed, crosses=cross, shifts=shift,
                              device=args.device)
             times = []
             for _ in range(3):
                 t0 = time.perf_counter()
-                one_batch(args.policy, model, meta, heights[:1], size, seed=args.seed, crosses=share,
+                one_batch(args.policy, model, meta, heights[:1], size, seed=args.seed, crosses=cross, shifts=shift,
                           device=args.device)
                 times.append(time.perf_counter() - t0)
-            label = f"{size}, crosses {share:g}"
+            label = f"{size}, crosses {cross:g}, shifts {shift:g}"
             out["rows"][label] = {"errors": [r["error"] for r in rows], "sources": [r["source"] for r in rows],
                                   "sheets": [r["sheets"] for r in rows], "single_s": float(np.median(times))}
             print(f"batch {label}: {np.mean(out['rows'][label]['errors']):.2%}", flush=True)

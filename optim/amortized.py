@@ -161,13 +161,16 @@ def nearest_designs(policy_path, model, meta: dict, targets, count: int = 1, *, 
 BATCH_LAYOUTS = 0.25  # of a batch: the target quadric's textbook layouts, at most (they are few)
 BATCH_MASKS = 0.25  # of a batch: the mask net's decodes, where the policy has one
 BATCH_CROSSES = 0.25  # of a batch, at most: the library's nearest designs with their faces crossed
+BATCH_SHIFTS = 0.25  # of a batch, at most: the library's nearest designs with one face moved whole
+SHIFTS_PER_DESIGN = 10  # face moves of one library design, fewest (``moves.face_moves`` gives up to 20)
 
 
-def _check_batch(batch, crosses):
+def _check_batch(batch, crosses, shifts=0.0):
     if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
         raise ValueError(f"--batch takes a number of sheets to simulate together (at least 1), got {batch!r}")
-    if not 0 <= crosses <= 1:
-        raise ValueError(f"crosses is a share of the batch in [0, 1], got {crosses!r}")
+    for name, share in (("crosses", crosses), ("shifts", shifts)):
+        if not 0 <= share <= 1:
+            raise ValueError(f"{name} is a share of the batch in [0, 1], got {share!r}")
 
 
 def cross_sources(count: int) -> int:
@@ -186,22 +189,38 @@ def crossed_faces(nearest: np.ndarray, count: int) -> list[np.ndarray]:
     return [np.stack([nearest[a][0], nearest[b][1]]) for a, b in pairs[:count]]
 
 
+def shifted_faces(nearest: np.ndarray, count: int, n: int) -> list[np.ndarray]:
+    """Up to ``count`` designs that are one of ``nearest`` (j, 2, k, 4), best first, with one face moved whole
+    (``moves.face_moves``: shifted a voxel, or its fibers spread or drawn together), the best design's moves
+    first. A library design is near the target in shape, and a whole face moved a voxel is a step the
+    library's sampling rarely holds (bench/NOTES.md, "One batch of candidates")."""
+    from .moves import face_moves
+
+    out = []
+    for genome in nearest:
+        if len(out) >= count:
+            break
+        out.extend(face_moves(genome, n)[:count - len(out)])
+    return out
+
+
 def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *, nearest: np.ndarray | None = None,
-                  decodes: np.ndarray | None = None, crosses: float = BATCH_CROSSES, device: str = "cpu",
-                  relax: RelaxConfig = RelaxConfig()) -> tuple[np.ndarray, list[str]]:
+                  decodes: np.ndarray | None = None, crosses: float = BATCH_CROSSES, shifts: float = BATCH_SHIFTS,
+                  device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> tuple[np.ndarray, list[str]]:
     """One batch's candidates for the target of ``env`` (a ``policy_envs`` env): int64 (m, 2, k, 4), m <= ``batch``
     distinct sheets, and where each came from. First the policy's deterministic design, then the textbook
     layouts of the target's best quadric (``moves.even_lattices``, at most ``BATCH_LAYOUTS`` of the batch, none
     where the quadric explains under ``moves.EVEN_FIT`` of the target), the mask net's decodes
     (``BATCH_MASKS``, where the policy has a mask net; ``decodes`` when the caller has drawn them for many
     targets at once), with ``nearest`` (the library's nearest designs, best
-    first) their faces crossed (``crossed_faces``, a ``crosses`` share at most), then samples of the policy
+    first) their faces crossed (``crossed_faces``, a ``crosses`` share at most) and one face moved whole
+    (``shifted_faces``, a ``shifts`` share at most), then samples of the policy
     (seeded) for the rest. Designs that cover the same voxels are one sheet, and none is one of ``nearest``,
     whose shapes the library holds."""
     from .memetic import design_key
     from .moves import even_lattices, target_quadric
 
-    _check_batch(batch, crosses)
+    _check_batch(batch, crosses, shifts)
     n, k = meta["diameter_voxels"], meta["fibers_per_face"]
     layouts = even_lattices(target_quadric(env.target), k, n)[:int(BATCH_LAYOUTS * batch)]
     if decodes is None and batch > 1:
@@ -209,15 +228,17 @@ def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *,
         decodes = None if found is None else found[0]
     decodes = [] if decodes is None else list(decodes[:int(BATCH_MASKS * batch)])
     crossed = [] if nearest is None else crossed_faces(nearest, int(crosses * batch))
-    samples = policy_designs(model, meta, env.target, max(0, batch - 1 - len(layouts) - len(decodes) - len(crossed)),
-                             seed, device=device, relax=relax)
+    shifted = [] if nearest is None else shifted_faces(nearest, int(shifts * batch), n)
+    rest = batch - 1 - len(layouts) - len(decodes) - len(crossed) - len(shifted)
+    samples = policy_designs(model, meta, env.target, max(0, rest), seed, device=device, relax=relax)
     order = [*((g, "layout") for g in layouts), *((g, "masks") for g in decodes),
-             *((g, "crossed library") for g in crossed), *((g, "policy sample") for g in samples[1:])]
+             *((g, "crossed library") for g in crossed), *((g, "shifted library") for g in shifted),
+             *((g, "policy sample") for g in samples[1:])]
     out, sources = [samples[0]], ["policy"]
     seen = {design_key(g, n) for g in [samples[0], *([] if nearest is None else nearest)]}
     for genome, source in order:
         key = design_key(genome, n)
-        if key not in seen:
+        if key not in seen and len(out) < batch:
             seen.add(key)
             out.append(genome)
             sources.append(source)
@@ -225,26 +246,28 @@ def batch_designs(policy_path, model, meta: dict, env, batch: int, seed: int, *,
 
 
 def one_batch(policy_path, model, meta: dict, targets, batch: int, *, seed: int = 0, crosses: float = BATCH_CROSSES,
-              device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> list[dict]:
+              shifts: float = BATCH_SHIFTS, device: str = "cpu", relax: RelaxConfig = RelaxConfig()) -> list[dict]:
     """For each target, the best of ``batch_designs`` (every target's candidates simulated as one batch, so on a
     GPU a batch of tens costs about what one sheet does) and of the library's nearest shape, which needs no
     simulation. A row per target: ``error`` (scored as the env scores that target), ``design``, ``source``
-    (policy, layout, masks, crossed library, policy sample or library), ``sheets`` (simulated), ``policy_error`` (the
-    deterministic design's), ``library_error`` when there is a library, ``error_eq1`` for a user's target, and
+    (policy, layout, masks, crossed library, shifted library, policy sample or library), ``sheets``
+    (simulated), ``policy_error`` (the deterministic design's), ``library_error`` when there is a library,
+    ``error_eq1`` for a user's target, and
     the times: ``design_s`` (choosing the candidates) and ``total_s`` (everything, the simulation included)."""
     from .evaluate import genome_to_pattern
 
-    _check_batch(batch, crosses)
+    _check_batch(batch, crosses, shifts)
     t0 = time.perf_counter()
     envs = policy_envs(model, meta, targets, device=device, relax=relax)
     library = library_path(policy_path)
-    near = None if library is None else library_designs(library, envs, cross_sources(int(crosses * batch)))
+    sources = max(cross_sources(int(crosses * batch)), -(-int(shifts * batch) // SHIFTS_PER_DESIGN))
+    near = None if library is None else library_designs(library, envs, sources)
     # The mask net loaded once for every target's decodes.
     decodes = mask_designs(policy_path, meta, [env.target for env in envs], int(BATCH_MASKS * batch), seed) \
         if batch > 1 else None
     sets = [batch_designs(policy_path, model, meta, env, batch, seed, nearest=None if near is None else near[e][0],
-                          decodes=None if decodes is None else decodes[e], crosses=crosses, device=device,
-                          relax=relax) for e, env in enumerate(envs)]
+                          decodes=None if decodes is None else decodes[e], crosses=crosses, shifts=shifts,
+                          device=device, relax=relax) for e, env in enumerate(envs)]
     t1 = time.perf_counter()
     patterns = [genome_to_pattern(g) for genomes, _ in sets for g in genomes]
     result = simulate(patterns, spec=envs[0].spec_sheet, config=relax, device=device)

@@ -281,10 +281,12 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
     near = nearest_designs(policy, model, meta, [target], 3)[0][0]
     genomes, sources = batch_designs(policy, model, meta, env, 16, seed=3, nearest=near)
     # The policy's own design first, then at most a quarter each of layouts, decodes and the library's designs
-    # with their faces crossed, samples for the rest; no two the same sheet, and none a library design.
+    # with their faces crossed or one face moved whole, samples for what is left; no two the same sheet, and
+    # none a library design.
     assert sources[0] == "policy" and sources.count("layout") == 4 and sources.count("masks") <= 4
-    assert 1 <= sources.count("crossed library") <= 4 and len(genomes) <= 16
-    assert set(sources) <= {"policy", "layout", "masks", "crossed library", "policy sample"}
+    assert 1 <= sources.count("crossed library") <= 4 and 1 <= sources.count("shifted library") <= 4
+    assert len(genomes) <= 16
+    assert set(sources) <= {"policy", "layout", "masks", "crossed library", "shifted library", "policy sample"}
     keys = [genome_to_pattern(g).mask("top", N).tobytes() + genome_to_pattern(g).mask("bottom", N).tobytes()
             for g in [*genomes, *near]]
     assert len(set(keys)) == len(keys)
@@ -292,11 +294,18 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
         batch_designs(policy, model, meta, env, 16, seed=3, nearest=near, crosses=1.5)
     with pytest.raises(ValueError, match="share of the batch"):
         one_batch(policy, model, meta, [target], 16, crosses=-0.25)
+    with pytest.raises(ValueError, match="shifts is a share of the batch"):
+        one_batch(policy, model, meta, [target], 16, shifts=2)
     for genome, source in zip(genomes, sources):
         if source == "crossed library":  # a face of one of the nearest designs over another's other face
             tops, bottoms = [i for i, d in enumerate(near) if (d[0] == genome[0]).all()], \
                 [i for i, d in enumerate(near) if (d[1] == genome[1]).all()]
             assert tops and bottoms and set(tops) != set(bottoms)
+        if source == "shifted library":  # the best nearest design with one face moved a voxel: same directions
+            changed = [f for f in range(2) if (genome[f] != near[0][f]).any()]
+            assert len(changed) == 1
+            moved = genome[changed[0]] - near[0][changed[0]]
+            assert np.abs(moved).max() == 1 and (moved[:, :2] == moved[:, 2:]).all()
     rows = one_batch(policy, model, meta, [target, target], 16, seed=3)
     single = one_batch(policy, model, meta, [target], 1)[0]
     # The layout that made the target is among the candidates and is found exactly; a sheet settles as it does
