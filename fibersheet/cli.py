@@ -179,6 +179,8 @@ def cmd_evolve(args) -> int:
         f" with the offset and tilt to the target removed (the literal Eq. 1: {best['error_eq1']:.2%})"
     print(f"best design: trial {summary['best_trial']}, simulation error {summary['best_error']:.2%}{how} "
           f"after {summary['evaluations']} simulated sheets")
+    if summary.get("stopped") == "exact":
+        print("stopped early: the design makes the target's own shape, which no other sheet can beat")
     print(f"results in {args.out}/ (best.json, heights.png, fibers.png, error.png, history.csv, tb/)")
     return 0
 

@@ -7,6 +7,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from sim.grid import disc_mask  # noqa: E402
 from sim.metrics import plane_basis, remove_plane  # noqa: E402
@@ -60,10 +61,13 @@ def error_curve(path, generations, best_by_trial, label="best error"):
     best = np.asarray(best_by_trial) * 100
     mean, std = best.mean(axis=0), best.std(axis=0)
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(generations, mean, color="C0", label=f"mean {label} over {len(best)} trial(s)")
+    ax.plot(generations, mean, color="C0", label=f"mean {label} over {len(best)} trial(s)",
+            marker="o" if len(mean) < 3 else None)  # a run that stopped at once is still a visible point
     ax.fill_between(generations, mean - std, mean + std, color="C0", alpha=0.25, label="±1 std")
     ax.set_xlabel("generation")
     ax.set_ylabel("simulation error (%)")
+    ax.set_ylim(bottom=min(0.0, float((mean - std).min())))
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

@@ -2,7 +2,7 @@
 
 Run folder:
     config.json          every setting, the seed, the package version, the device
-    status.json          "running" (resume with --resume) or "complete"
+    status.json          "running" (resume with --resume) or "complete" ("stopped": "exact" if it matched exactly)
     checkpoint.pkl       the state after the last finished generation
     history.csv/.json    per trial and generation: best and mean error, evaluations so far
     best.json            each trial's best design (fiber JSON form) with its error
@@ -33,6 +33,11 @@ from .tb import ScalarWriter
 
 # A comparison's note in a run folder of where its cell runs (optim.grid); it is not part of the run.
 CELL_FILE = "cell.json"
+
+
+# Under this error a trial's best sheet is the target's own shape (the design that made it): no sheet does
+# better, so a run whose every trial is there stops instead of spending the rest of its generations.
+EXACT = 1e-6
 
 
 class RunError(ValueError):
@@ -249,8 +254,11 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
         def best_error():
             return min(b["error"] for b in method.best(state))
 
+        def exact():
+            return max(b["error"] for b in method.best(state)) < EXACT
+
         def more():
-            if state.generation + 1 >= ga.generations:
+            if state.generation + 1 >= ga.generations or exact():
                 return False
             return budget is None or state.evaluations + ga.trials * method.new_per_generation <= budget
 
@@ -274,7 +282,10 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
         raise RunError(f"every one of the {state.evaluations} sheets simulated diverged, so the run found no "
                        "design: the sheet's settings (--spec) do not let this sheet settle")
     summary = write_results(out, state, target_map, spec, ga, method, align)
-    write_json(out / "status.json", {"state": "complete", "generations": state.generation + 1})
+    done = {"state": "complete", "generations": state.generation + 1}
+    if exact() and state.generation + 1 < ga.generations:
+        done["stopped"] = summary["stopped"] = "exact"  # every trial found the target's own shape
+    write_json(out / "status.json", done)
     return summary
 
 

@@ -172,15 +172,18 @@ def test_quick_preset_writes_the_whole_run_folder(tmp_path):
     assert config["method"] == "memetic" and config["search"]["population"] == 16 and "ga" not in config
     assert config["sheet"]["diameter_voxels"] == 25 and config["device"] == "cpu"
     assert config["scoring"]["align"] is None  # the paper's saddle: Eq. 1 as written
-    assert json.loads((out / "status.json").read_text())["state"] == "complete"
+    # The first generation holds the hand design among the saddle's even lattices; a sheet that makes the
+    # target's own shape cannot be beaten, so the run stops there and says so.
+    assert json.loads((out / "status.json").read_text()) == {"state": "complete", "generations": 1, "stopped": "exact"}
+    assert "stopped early" in proc.stdout
     best = json.loads((out / "best.json").read_text())
     assert len(best["designs"]) == 1 and len(best["designs"][0]["top"]) == 5
-    assert best["best_error"] == pytest.approx(min(d["error"] for d in best["designs"]))
+    assert best["best_error"] == pytest.approx(min(d["error"] for d in best["designs"])) and best["best_error"] == 0
     history = json.loads((out / "history.json").read_text())
-    assert [h["generation"] for h in history] == [0, 1, 2]
+    assert [h["generation"] for h in history] == [0] and history[0]["evaluations"] == 16
     assert (out / "history.csv").read_text().startswith("trial,generation,best_error,mean_error,evaluations")
     timing = json.loads((out / "timing.json").read_text())
-    assert [t["generation"] for t in timing] == [0, 1, 2]
+    assert [t["generation"] for t in timing] == [0]
     assert all(0 < t["sim_s"] <= t["wall_s"] and t["steps_max"] > 0 for t in timing)
     heights = np.load(out / "best_heights.npz")
     assert heights["heights"].shape == (1, 25, 25) and heights["target"].shape == (25, 25)

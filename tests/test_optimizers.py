@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -115,12 +116,15 @@ def test_compare_runs_the_batched_methods_on_their_budget(tmp_path):
     assert proc.returncode == 0, proc.stderr
     rows = {r["method"]: r for r in json.loads((out / "compare.json").read_text())}
     assert set(rows) == {"memetic", "ngopt"}
-    # The memetic search never simulates a sheet twice, so it spends its budget to the sheet.
-    assert rows["memetic"]["evaluations"] == 2 * 48 and rows["ngopt"]["evaluations"] <= 2 * 48
+    assert rows["ngopt"]["evaluations"] <= 2 * 48
     for r in rows.values():
         assert len(r["errors"]) == 2 and 0 <= r["best_error"] <= r["mean_error"] < 2
-    # The 15-voxel saddle is the hand design's shape, an even lattice the memetic search lays first.
+    # The 15-voxel saddle is the hand design's shape, an even lattice the memetic search lays in its first
+    # generation; no sheet beats the target's own shape, so each seed stops there.
     assert max(rows["memetic"]["errors"]) < 1e-9 and rows["ngopt"]["best_error"] > 0
+    assert rows["memetic"]["evaluations"] < 2 * 48
+    for run in rows["memetic"]["runs"]:
+        assert json.loads((Path(run) / "status.json").read_text())["stopped"] == "exact"
     assert "Warning" not in proc.stderr and "Traceback" not in proc.stderr
     # The same command again finds every cell finished: it simulates nothing and prints the same table.
     again = cli("compare", "--quick", "--targets", "saddle", "--methods", "memetic,ngopt", "--budget", "48",
