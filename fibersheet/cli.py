@@ -284,7 +284,7 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_template(args) -> int:
-    from hardware.template import write_pdf, write_svg
+    from hardware.template import segments, write_pdf, write_svg
 
     found = read_design(args)
     spec, designs = found.sheet, found.designs
@@ -297,6 +297,10 @@ def cmd_template(args) -> int:
     print(f"{args.design}: {chosen} {index} of {len(designs)}")
     # Numbered from 1, as the template labels its fibers.
     warn_fibers(designs[index], spec.diameter_voxels, f"design {index}", first=1)
+    if not segments(designs[index], spec)[0]:
+        print(f"error: design {index} of {args.design} has no fiber on the disc, so there is nothing to cut or "
+              "lay; no template written", file=sys.stderr)
+        return 2
     segs = write_svg(args.out, designs[index], spec)
     print(f"wrote {args.out}: {len(segs)} fibers, print at 100 % scale")
     if args.pdf:

@@ -135,6 +135,13 @@ def test_template_prints_the_best_trial_and_flags_fibers_that_do_nothing(tmp_pat
     assert proc.returncode == 0 and "Traceback" not in proc.stderr
     assert "10 of its 10 fibers do nothing" in proc.stderr
     assert proc.stderr.count("has zero length") == 9 and "bottom fiber 5 [0, 0, 1, 0] misses" in proc.stderr
+    # A design with nothing on the disc would print a blank template: refused, and nothing written.
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"top": [[0, 0, 0, 0]], "bottom": []}))
+    blank = tmp_path / "blank.svg"
+    proc = run("template", str(empty), "--diameter", "15", "--out", str(blank))
+    assert proc.returncode == 2 and "has no fiber on the disc" in proc.stderr and "Traceback" not in proc.stderr
+    assert not blank.exists()
 
 
 def test_too_few_max_steps_says_what_to_change(tmp_path):
