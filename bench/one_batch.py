@@ -33,7 +33,7 @@ def main():
     ap.add_argument("--sizes", default="1,16,64,256", help="comma-separated batch sizes (default %(default)s)")
     ap.add_argument("--crosses", default="0.25",
                     help="comma-separated shares of the batch for the library's crossed designs (default %(default)s)")
-    ap.add_argument("--shifts", default="0.25",
+    ap.add_argument("--shifts", default="0",
                     help="comma-separated shares of the batch for the library's designs with a face moved whole "
                          "(default %(default)s)")
     ap.add_argument("--seed", type=int, default=0)

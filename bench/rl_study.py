@@ -365,7 +365,7 @@ def table(study: dict, args) -> str:
                ("the better of the two", "either", 1, f"{single + study['library_s']:.2f} s")]
               if "library_s" in study else []),
             *([(f"the best of one batch of {args.batch} (the policy's design and samples, the textbook layouts, "
-                "the mask net's decodes, the library's designs crossed and shifted) and the library's nearest", "batch",
+                "the mask net's decodes, the library's designs crossed) and the library's nearest", "batch",
                 args.batch,
                 f"{np.median(study['batch_single_s']):.2f} s")] if "batch_single_s" in study else []),
             (f"policy + {args.refine} sheets of memetic", "refined", args.refine, f"{stat('refined_s'):.1f} s"),

@@ -161,7 +161,9 @@ def nearest_designs(policy_path, model, meta: dict, targets, count: int = 1, *, 
 BATCH_LAYOUTS = 0.25  # of a batch: the target quadric's textbook layouts, at most (they are few)
 BATCH_MASKS = 0.25  # of a batch: the mask net's decodes, where the policy has one
 BATCH_CROSSES = 0.25  # of a batch, at most: the library's nearest designs with their faces crossed
-BATCH_SHIFTS = 0.25  # of a batch, at most: the library's nearest designs with one face moved whole
+# Of a batch, at most: the library's nearest designs with one face moved whole. Off by default: beside the
+# crosses they crowd out the policy's samples (bench/NOTES.md, "One batch of candidates").
+BATCH_SHIFTS = 0.0
 SHIFTS_PER_DESIGN = 10  # face moves of one library design, fewest (``moves.face_moves`` gives up to 20)
 
 

@@ -279,7 +279,9 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
     target = str(tmp_path / "hand.npy")
     env = policy_envs(model, meta, [target])[0]
     near = nearest_designs(policy, model, meta, [target], 3)[0][0]
-    genomes, sources = batch_designs(policy, model, meta, env, 16, seed=3, nearest=near)
+    genomes, sources = batch_designs(policy, model, meta, env, 16, seed=3, nearest=near, shifts=0.25)
+    plain, plain_sources = batch_designs(policy, model, meta, env, 16, seed=3, nearest=near)
+    assert "shifted library" not in plain_sources and "crossed library" in plain_sources  # shifts: off by default
     # The policy's own design first, then at most a quarter each of layouts, decodes and the library's designs
     # with their faces crossed or one face moved whole, samples for what is left; no two the same sheet, and
     # none a library design.
@@ -310,7 +312,7 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
     single = one_batch(policy, model, meta, [target], 1)[0]
     # The layout that made the target is among the candidates and is found exactly; a sheet settles as it does
     # in any batch, so the two targets' rows agree, and a batch of 1 is the policy's design.
-    assert rows[0]["error"] < 1e-9 and rows[0]["source"] == "layout" and rows[0]["sheets"] == len(genomes)
+    assert rows[0]["error"] < 1e-9 and rows[0]["source"] == "layout" and rows[0]["sheets"] == len(plain)
     assert rows[0]["design"] == rows[1]["design"]
     assert rows[0]["policy_error"] == pytest.approx(single["policy_error"], rel=1e-9)
     shot = one_shot(model, meta, [target])["rows"][0]
