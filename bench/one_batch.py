@@ -37,6 +37,9 @@ def main():
                     help="comma-separated shares of the batch for the library's designs with a face moved whole "
                          "(default %(default)s)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--held-out-seed", type=int, default=None,
+                    help="draw the held-out set with this seed instead of the policy's own (targets that no "
+                         "choice of shares was made on)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
@@ -52,12 +55,13 @@ def main():
         ap.error(f"--sizes: every batch is at least 1 sheet, got {args.sizes!r}")
     model, meta = load_policy(args.policy)
     held = meta.get("held_out") or describe(2, 2024)
-    targets = held_out_set(_sheet(meta), per_family=held["per_family"], seed=held["seed"],
+    seed = held["seed"] if args.held_out_seed is None else args.held_out_seed
+    targets = held_out_set(_sheet(meta), per_family=held["per_family"], seed=seed,
                            fibers_per_face=meta["fibers_per_face"], device=args.device)
     heights = [t.heights for t in targets]
     one_batch(args.policy, model, meta, heights[:1], max(sizes), seed=args.seed, device=args.device)  # warm up
     out = {"device": args.device, "device_name": device_name(args.device), "policy": str(args.policy),
-           "targets": [t.name for t in targets], "rows": {}}
+           "held_out_seed": seed, "targets": [t.name for t in targets], "rows": {}}
     done = set()
     for size in sizes:
         for cross, shift in shares:
