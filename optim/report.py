@@ -104,7 +104,15 @@ def read_run(run: Path) -> dict:
             "errors": [d["error"] for d in designs], "errors_eq1": [d.get("error_eq1") for d in designs],
             "evaluations": best["evaluations"], "generations_run": best.get("generations"),
             "device": config.get("device", "cpu"),
-            "align": config["scoring"].get("align")}
+            "align": config["scoring"].get("align"), "stopped": _stopped(run)}
+
+
+def _stopped(run: Path) -> str | None:
+    """Why a run ended before its generations ("exact": every trial matched the target), from status.json."""
+    try:
+        return json.loads((run / "status.json").read_text()).get("stopped")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def seed_runs(run: Path) -> list[Path]:
@@ -181,7 +189,9 @@ def report(run_dirs, seed: int = 0) -> str:
             ran = info["generations_run"] or s["generations"]
             # A budget or a kill may stop a run before the generations it was started with.
             planned = f" (of {s['generations']} planned)" if ran != s["generations"] else ""
-            how = f"population {s['population']}, {ran} generations{planned}"
+            if info.get("stopped") == "exact":
+                planned = f" (of {s['generations']} planned; stopped at an exact match of the target)"
+            how = f"population {s['population']}, {ran} generation{'' if ran == 1 else 's'}{planned}"
         else:
             how = f"{s['method']} policies, {s.get('budget')} simulated sheets per seed"
         lines += [f"## {target} ({run})", "",

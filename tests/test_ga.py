@@ -176,6 +176,8 @@ def test_quick_preset_writes_the_whole_run_folder(tmp_path):
     # target's own shape cannot be beaten, so the run stops there and says so.
     assert json.loads((out / "status.json").read_text()) == {"state": "complete", "generations": 1, "stopped": "exact"}
     assert "stopped early" in proc.stdout
+    report = cli("report", str(out), "--out", str(tmp_path / "report.md"))
+    assert report.returncode == 0 and "1 generation (of 3 planned; stopped at an exact match" in report.stdout
     best = json.loads((out / "best.json").read_text())
     assert len(best["designs"]) == 1 and len(best["designs"][0]["top"]) == 5
     assert best["best_error"] == pytest.approx(min(d["error"] for d in best["designs"])) and best["best_error"] == 0
