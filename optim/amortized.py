@@ -254,16 +254,16 @@ def one_batch(policy_path, model, meta: dict, targets, batch: int, *, seed: int 
     simulation. A row per target: ``error`` (scored as the env scores that target), ``design``, ``source``
     (policy, layout, masks, crossed library, shifted library, policy sample or library), ``sheets``
     (simulated), ``policy_error`` (the deterministic design's), ``library_error`` when there is a library,
-    ``error_eq1`` for a user's target, and
-    the times: ``design_s`` (choosing the candidates) and ``total_s`` (everything, the simulation included)."""
+    ``error_eq1`` for a user's target, and the times: ``design_s`` (choosing the candidates) and ``total_s``
+    (everything, the simulation included)."""
     from .evaluate import genome_to_pattern
 
     _check_batch(batch, crosses, shifts)
     t0 = time.perf_counter()
     envs = policy_envs(model, meta, targets, device=device, relax=relax)
     library = library_path(policy_path)
-    sources = max(cross_sources(int(crosses * batch)), -(-int(shifts * batch) // SHIFTS_PER_DESIGN))
-    near = None if library is None else library_designs(library, envs, sources)
+    wanted = max(cross_sources(int(crosses * batch)), -(-int(shifts * batch) // SHIFTS_PER_DESIGN))
+    near = None if library is None else library_designs(library, envs, wanted)
     # The mask net loaded once for every target's decodes.
     decodes = mask_designs(policy_path, meta, [env.target for env in envs], int(BATCH_MASKS * batch), seed) \
         if batch > 1 else None
