@@ -188,9 +188,8 @@ def report(run_dirs, seed: int = 0) -> str:
         if "population" in s:
             ran = info["generations_run"] or s["generations"]
             # A budget or a kill may stop a run before the generations it was started with.
-            planned = f" (of {s['generations']} planned)" if ran != s["generations"] else ""
-            if info.get("stopped") == "exact":
-                planned = f" (of {s['generations']} planned; stopped at an exact match of the target)"
+            why = "; stopped at an exact match of the target" if info.get("stopped") == "exact" else ""
+            planned = f" (of {s['generations']} planned{why})" if ran != s["generations"] else ""
             how = f"population {s['population']}, {ran} generation{'' if ran == 1 else 's'}{planned}"
         else:
             how = f"{s['method']} policies, {s.get('budget')} simulated sheets per seed"
