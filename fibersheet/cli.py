@@ -142,6 +142,16 @@ PAPER = dict(diameter=50, population=20, generations=120, trials=3)
 BATCHED = {"quick": dict(population=16, generations=15), "paper": dict(population=48, generations=50)}
 
 
+def fibers_per_face(args, n: int) -> int:
+    """--fibers-per-face, or the target's default (7 for the monkey saddle, 5 otherwise), checked against the
+    n-voxel sheet: n parallel fibers already cover every row of a face, so more than n is a typo, and a run of
+    that many fibers a face would only crawl."""
+    k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
+    if not 1 <= k <= n:
+        raise ValueError(f"--fibers-per-face {k}: a face takes 1 to {n} fibers on the {n}-voxel sheet")
+    return k
+
+
 def cmd_evolve(args) -> int:
     from optim.methods import make_method
     from optim.run import check_budget, evolve, run_estimate
@@ -150,7 +160,8 @@ def cmd_evolve(args) -> int:
     if args.method in ("memetic", "ngopt"):
         preset = {**preset, **BATCHED["quick" if args.quick else "paper"]}
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
-    k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
+    spec = sheet_spec(args, preset["diameter"])
+    k = fibers_per_face(args, spec.diameter_voxels)
     objectives = [o for o in (args.objectives or "").split(",") if o]
     if len(set(objectives)) < len(objectives):
         raise ValueError(f"--objectives {args.objectives}: an objective is named twice")
@@ -166,7 +177,6 @@ def cmd_evolve(args) -> int:
     method = make_method(args.method, fibers_per_face=k, population=pick("population"),
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
                          objectives=objectives, **extra)
-    spec = sheet_spec(args, preset["diameter"])
     device = _device(args.device)
     # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
     budget = None if args.budget is None else args.budget * method.config.trials
@@ -318,12 +328,12 @@ def cmd_train(args) -> int:
 
     if args.seeds < 1:
         raise ValueError(f"--seeds must be a positive integer (policies to train), got {args.seeds}")
-    k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
+    spec, device = sheet_spec(args, 50), _device(args.device)
+    k = fibers_per_face(args, spec.diameter_voxels)
     config = RLConfig(algo=args.algo, policy_net=args.policy_net, reward=args.reward, action=args.action,
                       num_envs=args.envs, episodes_per_rollout=args.episodes_per_rollout, pool_size=args.pool_size,
                       checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                       held_out_per_family=args.held_out_per_family, policy_device=args.policy_device)
-    spec, device = sheet_spec(args, 50), _device(args.device)
     plan = rollout_plan(args.budget, k, config)
     # Beside training: the distribution's pool, the held-out set's own random designs (4 a family member), and
     # each evaluation of the policy on the held-out set (or on its one target).

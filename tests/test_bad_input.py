@@ -103,6 +103,12 @@ def test_bad_targets_specs_and_settings(tmp_path):
     clean_error(run("train", "--seeds", "0", "--out", str(tmp_path / "t")), "--seeds must be a positive")
     clean_error(run("evolve", *SMALL, "--method", "afpo", "--objectives", "length,length", "--out",
                     str(tmp_path / "a")), "named twice")
+    for k in ("0", "16"):
+        clean_error(run("evolve", *SMALL, "--fibers-per-face", k, "--out", str(tmp_path / "k")),
+                    f"--fibers-per-face {k}: a face takes 1 to 15 fibers")
+    clean_error(run("train", "--diameter", "15", "--fibers-per-face", "100", "--out", str(tmp_path / "t")),
+                "--fibers-per-face 100")
+    assert not (tmp_path / "k").exists() and not (tmp_path / "t").exists()
     design = tmp_path / "d.json"
     design.write_text(json.dumps(hand_saddle(15).to_dict()))
     clean_error(run("capture", "--live", "--baseline", "b.npz", "--design", str(design), "--out", str(tmp_path / "c")),
