@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import time
 from datetime import datetime, timezone
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +89,36 @@ def library_path(policy_path) -> Path | None:
     return library if path.stem.startswith("model_seed") and library.exists() else None
 
 
+def _stamp(path) -> tuple[str, int, int]:
+    """A file's key for the caches below: its resolved path, modification time and size, so that a file
+    written again (a policy trained on) is read again."""
+    path = Path(path).resolve()
+    stat = path.stat()
+    return str(path), stat.st_mtime_ns, stat.st_size
+
+
+@lru_cache(maxsize=2)
+def _library_arrays(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray, np.ndarray]:
+    with np.load(path) as saved:
+        shapes, genomes = saved["targets"], saved["genomes"]
+    shapes.setflags(write=False)  # shared by every later lookup
+    genomes.setflags(write=False)
+    return shapes, genomes
+
+
+def library_arrays(library) -> tuple[np.ndarray, np.ndarray]:
+    """(shapes float32 (L, n, n), genomes int64 (L, 2, k, 4)) of a library, read once per process and file:
+    a designer asked for many targets one call at a time should not read tens of megabytes for each."""
+    return _library_arrays(*_stamp(library))
+
+
+@lru_cache(maxsize=2)
+def _mask_designer(path: str, mtime_ns: int, size: int):
+    from .masks import load_masks
+
+    return load_masks(path)
+
+
 def library_errors(shapes: np.ndarray, targets, aligns) -> np.ndarray:
     """(len(targets), 8, len(shapes)): Eq. 1 of every shape of the library (shapes (L, n, n), metres) in each of
     the grid's 8 symmetries against each target (n, n), scored as ``simulation_error(image, target,
@@ -133,8 +164,7 @@ def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.
     target at the cost of comparing it with every shape in the library."""
     from .imitation import map_genomes, symmetries
 
-    with np.load(library) as saved:
-        shapes, genomes = saved["targets"], saved["genomes"]
+    shapes, genomes = library_arrays(library)
     n = envs[0].target.shape[0]
     if shapes.shape[1:] != envs[0].target.shape or genomes.shape[2] != envs[0].k:
         raise PolicyError(f"{library}: its designs are for another sheet or fiber count than the policy's")
@@ -333,12 +363,12 @@ def refine_population(budget: int) -> int:
 def mask_designs(policy_path, meta: dict, targets, count: int, seed: int) -> list[np.ndarray] | None:
     """For each target, the mask net's ``count`` decodes (int64 (count, 2, k, 4), ``MaskDesigner.designs``)
     from masks_seed{s}.pt beside ``policy_path``, or None when the policy has no mask net."""
-    from .masks import load_masks, mask_path
+    from .masks import mask_path
 
     path = mask_path(policy_path) if policy_path is not None else None
     if path is None or not path.exists():
         return None
-    designer = load_masks(path)
+    designer = _mask_designer(*_stamp(path))  # read once per process and file, as the library is
     if designer.n != meta["diameter_voxels"] or designer.k != meta["fibers_per_face"]:
         raise PolicyError(f"{path}: a mask net for another sheet or fiber count than the policy's")
     from sim.targets import load_target

@@ -13,6 +13,7 @@ from envs.sb3 import SB3VecEnv
 from optim.amortized import (
     design,
     held_out_report,
+    library_arrays,
     library_errors,
     library_path,
     mask_designs,
@@ -87,6 +88,23 @@ def test_the_library_scores_every_image_of_every_shape_as_simulation_error_does(
             np.testing.assert_allclose(got[e, s], simulation_error(images, t, align=align), rtol=1e-12, atol=0)
     with pytest.raises(ValueError, match="the target is a plane"):
         library_errors(shapes, [np.where(disc, 0.1 + 0.01 * i, np.nan)], ["plane"])
+
+
+def test_a_library_is_read_once_until_its_file_changes(tmp_path):
+    import os
+
+    path = tmp_path / "demos_seed0.npz"
+    shapes, genomes = np.zeros((3, 5, 5), np.float32), np.zeros((3, 2, 1, 4), np.int64)
+    np.savez(path, targets=shapes, genomes=genomes)
+    first = library_arrays(path)
+    assert library_arrays(path)[0] is first[0]  # the second lookup reads nothing
+    with pytest.raises(ValueError, match="read-only"):
+        first[0][0, 0, 0] = 1.0
+    np.savez(path, targets=shapes + 1, genomes=genomes)
+    stat = path.stat()
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # a rewrite within the clock's tick
+    again = library_arrays(path)
+    assert again[0] is not first[0] and np.all(again[0] == 1.0)
 
 
 def test_imitation_learns_a_demonstrated_design_from_its_shape(demos):
