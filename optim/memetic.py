@@ -556,13 +556,12 @@ class Memetic:
         them drawn from the others. The swaps were chosen by the same model, so their predictions are
         biased low: ranked among the others they would crowd out the one-voxel fixes near a good design."""
         c, n = self.config, evaluator.spec.diameter_voxels
-        heights = model.predict(features)
+        heights = self._predicted(model, features, kids, n)
         parents = np.array(parents)
         have = parents >= 0
         if have.any():
             # A child is its parent's simulated shape plus the model's change between the two.
-            pool = state.pool[t]
-            offset = disc_heights(state.pool_tops[t]) - model.predict(bond_features(pool, n))
+            offset = disc_heights(state.pool_tops[t]) - self._predicted(model, None, state.pool[t], n)
             heights[have] += offset[parents[have]]
         errors = simulation_error(full_tops(heights, n), evaluator.target, align=evaluator.align)
         order = np.argsort(errors, kind="stable")
@@ -576,6 +575,11 @@ class Memetic:
         trusted = int(round((1 - EXPLORE) * count))
         rest = state.rngs[t].choice(order[trusted:], size=count - trusted, replace=False)
         return np.sort(np.concatenate([own, order[:trusted], rest]))
+
+    def _predicted(self, model, features, designs, n: int) -> np.ndarray:
+        """The surrogate's disc heights (M, q) of designs (M, 2, k, 4), from their ``bond_features`` (None: made
+        here); a study may screen by another model here."""
+        return model.predict(bond_features(designs, n) if features is None else features)
 
     def absorb(self, state: MemeticState, scores, n: int) -> MemeticState:
         c = self.config
