@@ -1,6 +1,7 @@
 """How the best of one batch (``optim.amortized.one_batch``) improves with the batch's size and the share of
 the library's crossed and shifted designs, on a policy's held-out set: for each setting, the mean error, where the
-winners came from, and one target's time alone with its simulation (median of three, warm).
+winners came from, and one target's time alone with its simulation (median of three, warm; with --time-all,
+every target's alone, once each, since the settling and so the time depend on the target).
 
     python bench/one_batch.py --policy RUN/model_seed0.zip --sizes 1,16,64,256 --crosses 0,0.25 --shifts 0,0.25 \
         --device cuda --out DIR
@@ -41,6 +42,8 @@ def main():
                     help="draw the held-out set with this seed instead of the policy's own (targets that no "
                          "choice of shares was made on)")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--time-all", action="store_true",
+                    help="time every target alone (once each, warm) instead of the first target three times")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     try:
@@ -71,24 +74,27 @@ def main():
             rows = one_batch(args.policy, model, meta, heights, size, seed=args.seed, crosses=cross, shifts=shift,
                              device=args.device)
             times = []
-            for _ in range(3):
+            for alone in [heights[i:i + 1] for i in range(len(heights))] if args.time_all else [heights[:1]] * 3:
                 t0 = time.perf_counter()
-                one_batch(args.policy, model, meta, heights[:1], size, seed=args.seed, crosses=cross, shifts=shift,
+                one_batch(args.policy, model, meta, alone, size, seed=args.seed, crosses=cross, shifts=shift,
                           device=args.device)
                 times.append(time.perf_counter() - t0)
             label = f"{size}, crosses {cross:g}, shifts {shift:g}"
             out["rows"][label] = {"errors": [r["error"] for r in rows], "sources": [r["source"] for r in rows],
-                                  "sheets": [r["sheets"] for r in rows], "single_s": float(np.median(times))}
+                                  "sheets": [r["sheets"] for r in rows], "single_s": float(np.median(times)),
+                                  "max_single_s": float(np.max(times)), "times_s": times}
             print(f"batch {label}: {np.mean(out['rows'][label]['errors']):.2%}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "one_batch.json").write_text(json.dumps(out, indent=1))
     print(f"\n{len(targets)} held-out targets, {out['device_name']}\n")
-    print("| batch | mean error | median | winners (source: targets) | one target alone |")
+    alone = "every target alone: median / max" if args.time_all else "one target alone"
+    print(f"| batch | mean error | median | winners (source: targets) | {alone} |")
     print("|---|---|---|---|---|")
     for size, row in out["rows"].items():
         won = {s: row["sources"].count(s) for s in dict.fromkeys(row["sources"])}
+        took = f"{row['single_s']:.2f} / {row['max_single_s']:.2f} s" if args.time_all else f"{row['single_s']:.2f} s"
         print(f"| {size} | {np.mean(row['errors']):.2%} | {np.median(row['errors']):.2%} | "
-              f"{', '.join(f'{s}: {c}' for s, c in won.items())} | {row['single_s']:.2f} s |")
+              f"{', '.join(f'{s}: {c}' for s, c in won.items())} | {took} |")
 
 
 if __name__ == "__main__":
