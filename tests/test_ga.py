@@ -200,7 +200,7 @@ def test_quick_preset_writes_the_whole_run_folder(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--target", "banana"], "unknown target 'banana'"),
     (["--population", "0"], "population must be a positive integer"),
-    (["--fibers-per-face", "0"], "fibers_per_face must be a positive integer"),
+    (["--fibers-per-face", "0"], "--fibers-per-face 0: a face takes 1 to 25 fibers"),
 ])
 def test_bad_evolve_input_leaves_no_run_folder(tmp_path, args, message):
     out = tmp_path / "run"
