@@ -147,6 +147,8 @@ def main():
     ap.add_argument("--reachable-seed", type=int, default=5)
     args = ap.parse_args()
     torch.set_num_threads(2)
+    if not args.demos.is_file():
+        raise SystemExit(f"error: no demonstrations at {args.demos} (train --imitation writes demos_seed{{s}}.npz)")
     data = np.load(args.demos)
     genomes, tops = data["genomes"], data["targets"]
     n = tops.shape[-1]
