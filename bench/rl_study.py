@@ -64,6 +64,7 @@ from optim.amortized import (  # noqa: E402
     one_batch,
     one_shot,
     refine,
+    refine_library,
     refine_population,
     start_shares,
 )
@@ -309,7 +310,7 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
     # The imitation's demonstrations, if any: each target's nearest shapes, nothing simulated.
     t0 = time.perf_counter()
     shares = start_shares(population, True, True)
-    near = nearest_designs(policy, model, meta, [t.heights for t in targets], max(1, shares["library"]),
+    near = nearest_designs(policy, model, meta, [t.heights for t in targets], refine_library(population),
                            device=args.device)
     if near is not None:
         study["library_s"] = (time.perf_counter() - t0) / len(targets)
@@ -331,7 +332,8 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
         t1 = time.perf_counter()
         found = refine(folder / "refine" / t.name, path, model, meta, budget=args.refine, device=args.device,
                        resume=(folder / "refine" / t.name).exists(), progress=False,
-                       nearest=None if near is None else near[i][0], masks=None if decodes is None else decodes[i])
+                       nearest=None if near is None else near[i][0], nearest_tops=None if near is None else near[i][2],
+                       masks=None if decodes is None else decodes[i])
         entry.update(refined=found["best_error"], refined_s=time.perf_counter() - t1,
                      policy_in_search=found["policy_error"])
         entry.update(scratch["rows"][t.name])

@@ -383,6 +383,7 @@ def cmd_design(args) -> int:
         mask_designs,
         nearest_designs,
         refine,
+        refine_library,
         refine_population,
         start_shares,
     )
@@ -409,11 +410,12 @@ def cmd_design(args) -> int:
             raise ValueError("--refine runs a search with its own run folder: give it with --run DIR")
         model, meta = load_policy(args.policy)
         shares = start_shares(refine_population(args.refine), True, True)
-        near = nearest_designs(args.policy, model, meta, [args.target], max(1, shares["library"]), device=device)
+        near = nearest_designs(args.policy, model, meta, [args.target], refine_library(refine_population(args.refine)),
+                               device=device)
         decodes = mask_designs(args.policy, meta, [args.target], shares["masks"], args.seed)
         found = refine(args.run, args.target, model, meta, budget=args.refine, seed=args.seed, device=device,
                        resume=args.resume, policy_path=args.policy, nearest=None if near is None else near[0][0],
-                       masks=None if decodes is None else decodes[0])
+                       nearest_tops=None if near is None else near[0][2], masks=None if decodes is None else decodes[0])
         best = found["designs"][found["best_trial"]]
         result = {"error": found["best_error"], "design": {f: best[f] for f in ("top", "bottom")},
                   "sheet": found["sheet"], "policy_error": found["policy_error"]}

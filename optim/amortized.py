@@ -156,9 +156,10 @@ def library_errors(shapes: np.ndarray, targets, aligns) -> np.ndarray:
     return out
 
 
-def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
-    """For each env's target, (genomes (count, 2, k, 4), errors (count,)): the library's designs whose settled
-    shapes score best against it, best first, scored as the env scores that target. Each design is also looked
+def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """For each env's target, (genomes (count, 2, k, 4), errors (count,), shapes (count, n, n), metres, NaN off
+    the disc): the library's designs whose settled shapes score best against it, best first, scored as the env
+    scores that target. Each design is also looked
     up in the grid's 8 symmetries (``optim.imitation.symmetries``: the image of a design settles into the
     image of its shape), so the library counts eight times its size. Nothing is simulated: a design for a new
     target at the cost of comparing it with every shape in the library."""
@@ -168,14 +169,15 @@ def library_designs(library, envs, count: int = 1) -> list[tuple[np.ndarray, np.
     n = envs[0].target.shape[0]
     if shapes.shape[1:] != envs[0].target.shape or genomes.shape[2] != envs[0].k:
         raise PolicyError(f"{library}: its designs are for another sheet or fiber count than the policy's")
-    _, maps = symmetries(n)
+    src, maps = symmetries(n)
     errors = library_errors(shapes, [env.target for env in envs], [env.align for env in envs])
     out = []
     for e in range(len(envs)):
         best = np.argsort(errors[e].ravel(), kind="stable")[:count]
         sym, idx = np.divmod(best, len(shapes))
         found = np.stack([map_genomes(genomes[i], maps[s]) for s, i in zip(sym, idx)])
-        out.append((found, errors[e].ravel()[best]))
+        images = np.stack([shapes[i].ravel()[src[s]].reshape(n, n) for s, i in zip(sym, idx)])
+        out.append((found, errors[e].ravel()[best], images))
     return out
 
 
@@ -354,6 +356,17 @@ def policy_designs(model, meta: dict, target, samples: int, seed: int, *, device
     return np.array([[env._fibers["top"], env._fibers["bottom"]] for env in envs], dtype=np.int64)
 
 
+# The library's nearest designs a refinement starts from as known designs, their shapes the library's own (0:
+# none; the library's share of the first generation is simulated again instead). 32 are more than a generation
+# of a short refinement, so its surrogate screens the first generation already (bench/NOTES.md, "Known designs").
+REFINE_KNOWN = 32
+
+
+def refine_library(population: int) -> int:
+    """How many of the library's nearest designs a refinement of ``population`` a generation asks for."""
+    return max(1, start_shares(population, True, True)["library"], REFINE_KNOWN)
+
+
 def refine_population(budget: int) -> int:
     """Sheets per generation of a refinement: 48 (the default optimizer's) for long ones, fewer for short ones
     so that even 100 sheets give five generations around the policy's design."""
@@ -390,12 +403,16 @@ def start_shares(population: int, library: bool, masks: bool) -> dict:
 def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, device: str = "cpu",
            relax: RelaxConfig = RelaxConfig(), resume: bool = False, progress: bool = True,
            label: str | None = None, policy_path=None, nearest: np.ndarray | None = None,
-           masks: np.ndarray | None = None) -> dict:
+           masks: np.ndarray | None = None, nearest_tops: np.ndarray | None = None) -> dict:
     """The policy's design as the start of the default optimizer's search of ``budget`` sheets (the policy's
     design among them). The first generation holds the policy's deterministic design and samples around it;
     with ``nearest``, designs (j, 2, k, 4) best first such as the library's nearest (``nearest_designs``);
     with ``masks``, designs (j, 2, k, 4) such as the mask net's decodes (``mask_designs``); each in the
-    shares of ``start_shares``; the rest are the optimizer's own fresh designs. Returns evolve's summary
+    shares of ``start_shares``; the rest are the optimizer's own fresh designs. With ``nearest_tops``, the
+    settled tops (j, n, n) of ``nearest`` (a library's shapes), the first REFINE_KNOWN nearest designs are not
+    simulated again: the search starts with them as known designs (``Memetic(known=)``), in its pool and its
+    surrogate's data at no cost in sheets, and their share of the first generation goes to fresh designs.
+    Returns evolve's summary
     with ``policy_error`` (the policy's design as simulated in the search) and ``policy_design``."""
     from .evaluate import genome_to_pattern
     from .memetic import Memetic, MemeticConfig, design_key
@@ -406,21 +423,25 @@ def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, de
     population = refine_population(budget)
     shares = start_shares(population, nearest is not None, masks is not None)
     genomes = policy_designs(model, meta, target, shares["policy"] - 1, seed, device=device, relax=relax)
-    if nearest is not None:
+    known = None
+    if nearest is not None and nearest_tops is not None and REFINE_KNOWN > 0:
+        known = (nearest[:REFINE_KNOWN], nearest_tops[:REFINE_KNOWN])
+    elif nearest is not None:
         genomes = np.concatenate([genomes, nearest[:shares["library"]]])
     if masks is not None:
         genomes = np.concatenate([genomes, masks[:shares["masks"]]])
     config = MemeticConfig(fibers_per_face=meta["fibers_per_face"], population=population,
                            generations=-(-budget // population), trials=1, seed=seed)
     run_dir = Path(run_dir)
-    summary = evolve(run_dir, target, Memetic(config, initial=genomes), _sheet(meta), relax, device, resume=resume,
-                     progress=progress, budget=budget, label=label or "refine")
+    summary = evolve(run_dir, target, Memetic(config, initial=genomes, known=known), _sheet(meta), relax, device,
+                     resume=resume, progress=progress, budget=budget, label=label or "refine")
     memo = load_checkpoint(run_dir / "checkpoint.pkl").memo[0]
     policy_error = memo.get(design_key(genomes[0], meta["diameter_voxels"]))
     first = genome_to_pattern(genomes[0]).to_dict()
     (run_dir / "policy.json").write_text(json.dumps({"policy": None if policy_path is None else str(policy_path),
                                                      "policy_design": first, "policy_error": policy_error,
-                                                     "starts": shares, "initial_designs": genomes.tolist()},
+                                                     "starts": shares, "initial_designs": genomes.tolist(),
+                                                     "known_designs": 0 if known is None else len(known[0])},
                                                     indent=1))
     return {**summary, "policy_error": policy_error, "policy_design": first}
 
@@ -455,7 +476,7 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, batch: int = 1,
 
         t0 = time.perf_counter()
         # As many as a refinement takes from the library; the first is the library's one-shot design.
-        count = max(1, shares["library"]) if refine_sheets else 1
+        count = refine_library(refine_population(refine_sheets)) if refine_sheets else 1
         near = nearest_designs(policy_path, model, meta, [t.heights for t in targets], count, device=device,
                                relax=relax)
         library_s = (time.perf_counter() - t0) / len(targets)
@@ -473,7 +494,7 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, batch: int = 1,
         entry = {"name": t.name, "family": t.family, "target": str(path), "one_shot_error": row["error"],
                  "one_shot_design": row["design"], "converged": row["converged"]}
         if library is not None:
-            genomes, errors = near[i]
+            genomes, errors, _ = near[i]
             entry.update(library_error=float(errors[0]), library_design=genome_to_pattern(genomes[0]).to_dict())
         if batched is not None:
             b = batched[i]
@@ -484,6 +505,7 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, batch: int = 1,
                            device=device, relax=relax, resume=resume and (out / "refine" / t.name).exists(),
                            progress=progress, label=f"refine {t.name}", policy_path=policy_path,
                            nearest=None if library is None else near[i][0],
+                           nearest_tops=None if library is None else near[i][2],
                            masks=None if decodes is None else decodes[i])
             best = found["designs"][found["best_trial"]]
             entry.update(refined_error=found["best_error"], refined_design={f: best[f] for f in ("top", "bottom")},

@@ -90,8 +90,9 @@ MEMORY = 384
 # A state's ``pending`` while the proposed generation's bookkeeping is in the worker processes.
 IN_WORKERS = "in workers"
 EXPLORE = 0.25
-# Candidate kinds: drawn by the moves, swaps chosen by the surrogate, combinations of simulated changes.
-MOVED, SWAPPED, COMBINED = 0, 1, 2
+# Candidate kinds: drawn by the moves, swaps chosen by the surrogate, combinations of simulated changes, and the
+# designs handed in to start from, which the first generation simulates whatever the screen says.
+MOVED, SWAPPED, COMBINED, GIVEN = 0, 1, 2, 3
 SURROGATES = ("plate", "learned", "blend")
 
 
@@ -247,9 +248,13 @@ class MemeticState:
 class Memetic:
     name = "memetic"
 
-    def __init__(self, config: MemeticConfig, initial: np.ndarray | None = None, workers: int | None = None):
+    def __init__(self, config: MemeticConfig, initial: np.ndarray | None = None, workers: int | None = None,
+                 known: tuple[np.ndarray, np.ndarray] | None = None):
         """initial: designs (j, 2, k, 4) that every trial's first generation simulates before its fresh ones,
-        for example a learned policy's design to refine; j must not exceed the population. workers: processes
+        for example a learned policy's design to refine; j must not exceed the population. known: designs
+        (j, 2, k, 4) and their settled tops (j, n, n), metres, simulated before on the same sheet (a library's):
+        every trial starts with them in its pool, its memo and its surrogate's data, and they cost no sheets,
+        so the first generation already screens and moves from them. workers: processes
         that run the trials' host work side by side (``optim.trials``; 1: none, in this process; None: one a
         trial on a GPU, none on the CPU). The results do not depend on it."""
         if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
@@ -268,6 +273,14 @@ class Memetic:
             if len(initial) > config.population:
                 raise ValueError(f"{len(initial)} initial designs do not fit a generation of {config.population}")
             self.initial = initial
+        self.known = None
+        if known is not None:
+            genomes, tops = np.asarray(known[0], dtype=np.int64), np.asarray(known[1], dtype=np.float64)
+            k = config.fibers_per_face
+            if genomes.ndim != 4 or genomes.shape[1:] != (2, k, 4) or tops.ndim != 3 or len(tops) != len(genomes):
+                raise ValueError(f"known designs must be (j, 2, {k}, 4) with tops (j, n, n), got {genomes.shape} "
+                                 f"and {tops.shape}")
+            self.known = (genomes, tops)
 
     @property
     def new_per_generation(self) -> int:
@@ -336,7 +349,7 @@ class Memetic:
 
         if state.generation < 0 and self.initial is not None:
             for child in self.initial:
-                take(child, -1, [])
+                take(child, -1, [], kind=GIVEN)
         if state.generation < 0 and c.even > 0:
             evens = len(kids) + min(int(c.even * count), count - len(kids))
             for child in even_lattices(quadric, c.fibers_per_face, n):
@@ -396,6 +409,9 @@ class Memetic:
                     break
             else:  # a pool whose every neighbour was simulated already: a fresh design instead
                 take(self._fresh(rng, flat, n, quadric), -1, [])
+        # The shares above fit a generation, except the first one's after known designs filled the pool: its
+        # given designs and layouts come first, and what overflows is the last of the pool's moves.
+        del kids[count:], parents[count:], moves[count:], kinds[count:]
         return np.stack(kids), parents, moves, np.array(kinds)
 
     @staticmethod
@@ -485,7 +501,30 @@ class Memetic:
                              np.zeros((T, m)), np.zeros((T, m)), np.zeros(T, np.int64),
                              trial_rngs(c.seed, T, c.first_trial), [],
                              [{} for _ in range(T)], 0)
+        if self.known is not None:
+            self._take_known(state, evaluator)
         return state
+
+    def _take_known(self, state: MemeticState, evaluator: Evaluator):
+        """Every trial's pool, memo, best and surrogate data from the known designs, as if a generation had
+        simulated them, without counting a sheet or a generation."""
+        c, n = self.config, evaluator.spec.diameter_voxels
+        genomes, tops = self.known
+        if tops.shape[1:] != (n, n) or np.any((genomes < 0) | (genomes >= n)):
+            raise ValueError(f"the known designs are not of the {n}-voxel sheet")
+        tops = np.nan_to_num(tops)  # a library keeps NaN off the disc, where no error or feature reads
+        scores = evaluator.score(tops, np.ones(len(tops), bool), np.zeros(len(tops), bool))
+        ranks = self._ranks(scores.errors, scores.curvature() if c.curvature > 0 else None)
+        keys = [design_key(g, n) for g in genomes]
+        ok = np.isfinite(scores.errors)
+        state.data = [None] * c.trials
+        for t in range(c.trials):
+            for key, err in zip(keys, scores.errors):
+                state.memo[t][key] = float(err)
+            if c.screen > 1:
+                state.data[t] = (bond_features(genomes[ok], n).astype(np.float16)[-MEMORY:],
+                                 disc_heights(tops[ok])[-MEMORY:])
+            self._select(state, t, genomes, keys, ranks, scores.errors, tops)
 
     def step(self, state: MemeticState, evaluator: Evaluator) -> MemeticState:
         kids = self.propose(state, evaluator)
@@ -551,9 +590,9 @@ class Memetic:
 
     def _screen(self, t, state, evaluator, model, kids, parents, features, kinds) -> np.ndarray:
         """Indices of the population candidates to simulate: every combination (built on simulated changes,
-        so better predicted than the surrogate could); the swap share of the generation from the swap
-        candidates, by the surrogate; the rest from the other candidates, the surrogate's best and EXPLORE of
-        them drawn from the others. The swaps were chosen by the same model, so their predictions are
+        so better predicted than the surrogate could) and every given design; the swap share of the generation
+        from the swap candidates, by the surrogate; the rest from the other candidates, the surrogate's best and
+        EXPLORE of them drawn from the others. The swaps were chosen by the same model, so their predictions are
         biased low: ranked among the others they would crowd out the one-voxel fixes near a good design."""
         c, n = self.config, evaluator.spec.diameter_voxels
         heights = self._predicted(model, features, kids, n)
@@ -565,8 +604,8 @@ class Memetic:
             heights[have] += offset[parents[have]]
         errors = simulation_error(full_tops(heights, n), evaluator.target, align=evaluator.align)
         order = np.argsort(errors, kind="stable")
-        combined = np.flatnonzero(kinds == COMBINED)
-        order = order[kinds[order] != COMBINED]
+        combined = np.flatnonzero((kinds == COMBINED) | (kinds == GIVEN))
+        order = order[(kinds[order] != COMBINED) & (kinds[order] != GIVEN)]
         swaps = kinds[order] == SWAPPED
         ranked = order[swaps]
         own = np.concatenate([combined, ranked[:int(round(c.swap * c.population))]]).astype(int)

@@ -253,12 +253,15 @@ def test_train_imitates_before_reinforcement_learning(imitated, tmp_path):
 
     assert main(["design", "--policy", str(policy), "--target", str(tmp_path / "t.npy"), "--refine", "20",
                  "--run", str(tmp_path / "cli"), "--out", str(tmp_path / "cli.json")]) == 0
-    assert json.loads((tmp_path / "cli" / "policy.json").read_text())["starts"] == {"policy": 1, "library": 1,
-                                                                                    "masks": 1}
-    # The held-out report's refinements start from all three.
+    cli_start = json.loads((tmp_path / "cli" / "policy.json").read_text())
+    assert cli_start["starts"] == {"policy": 1, "library": 1, "masks": 1}
+    # There the library's nearest designs come with their shapes: known, in the pool, and not simulated again.
+    assert start["known_designs"] == 0 and cli_start["known_designs"] > 0
+    assert genome.tolist() not in cli_start["initial_designs"]
+    # The held-out report's refinements start from all three, and spend their sheets to the sheet.
     report = held_out_report(policy, tmp_path / "held2", refine_sheets=8, progress=False)
     assert report["refine_starts"] == ["policy", "library", "masks"]
-    assert all(np.isfinite(r["refined_error"]) for r in report["rows"])
+    assert all(np.isfinite(r["refined_error"]) and r["refine_sheets"] == 8 for r in report["rows"])
 
 
 def test_lattice_designs_are_parallel_chords_and_a_bad_share_is_refused():

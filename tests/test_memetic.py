@@ -527,6 +527,33 @@ def test_initial_design_is_simulated_first(axis_target):
         Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known[:, :2])
 
 
+def test_known_designs_start_the_pool_and_cost_no_sheets(axis_target):
+    """Designs whose shapes are known already (a library's) are in the pool, the memo and the surrogate's data
+    before any sheet, so the first generation moves from them and never simulates them again."""
+    exact = np.array([[[0, 4, 14, 4], [0, 10, 14, 10], [0, 0, 0, 0]], [[7, 0, 7, 14], [0, 0, 0, 0], [0, 0, 0, 0]]])
+    other = np.array([[[0, 2, 14, 2], [0, 0, 0, 0], [0, 0, 0, 0]], [[3, 0, 3, 14], [0, 0, 0, 0], [0, 0, 0, 0]]])
+    tops = simulate([genome_to_pattern(g) for g in (other, exact)], spec=TINY).top
+    evaluator = Evaluator(axis_target, TINY)
+    config = MemeticConfig(fibers_per_face=3, population=8, seed=0)
+    method = Memetic(config, known=(np.stack([other, exact]), tops))
+    state = method.start_state(evaluator)
+    assert state.evaluations == 0 and state.generation == -1
+    assert state.best_errors[0] == 0.0 and np.array_equal(state.best_genomes[0], exact)
+    assert len(state.pool[0]) == 2 and len(state.data[0][0]) == 2
+    state = method.step(state, evaluator)
+    assert state.evaluations == 8  # the generation is all new sheets; neither known design is among them
+    kids = method.propose(state, evaluator)
+    assert design_key(exact, 15) not in {design_key(k, 15) for k in kids}
+    # The same seed gives the same run.
+    again = Memetic(config, known=(np.stack([other, exact]), tops))
+    a, b = method.step(method.start_state(evaluator), evaluator), again.step(again.start_state(evaluator), evaluator)
+    assert np.array_equal(a.pool[0], b.pool[0])
+    with pytest.raises(ValueError, match="known designs must be"):
+        Memetic(config, known=(exact, tops))
+    with pytest.raises(ValueError, match="not of the 15-voxel sheet"):
+        Memetic(config, known=(np.stack([other, exact]), tops[:, :11, :11])).start_state(evaluator)
+
+
 @pytest.fixture
 def additive(monkeypatch):
     """Unweighted bonds, which add up fiber by fiber: weighted by run length, two crossing fibers merge their
