@@ -90,20 +90,20 @@ def scores(predicted: np.ndarray, truth: np.ndarray) -> dict:
     return {"r2": round(r2, 4), "median_relative_miss": round(float(np.median(miss)), 4)}
 
 
-def train(genomes, heights, n: int, epochs: int, seed: int) -> tuple[ForwardNet, float]:
+def train(genomes, heights, n: int, epochs: int, seed: int, device: str = "cpu") -> tuple[ForwardNet, float]:
     """The net fitted to (genomes, plane-free disc heights (M, q), metres); with the heights' unit."""
     torch.manual_seed(seed)
-    disc = torch.tensor(disc_mask(n))
+    disc = torch.tensor(disc_mask(n), device=device)
     unit = float(np.abs(heights).mean())
     y = np.zeros((len(heights), n, n), np.float32)
     y[:, disc_mask(n)] = heights / unit
-    x, y = torch.tensor(fiber_maps(genomes, n)), torch.tensor(y)
-    net = ForwardNet(n)
+    x, y = torch.tensor(fiber_maps(genomes, n), device=device), torch.tensor(y, device=device)
+    net = ForwardNet(n).to(device)
     opt = torch.optim.AdamW(net.parameters(), 2e-3, weight_decay=1e-4)
     batch = 64
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, 2e-3, total_steps=epochs * (len(x) // batch))
     for _ in range(epochs):
-        perm = torch.randperm(len(x))
+        perm = torch.randperm(len(x)).to(device)
         for lo in range(0, len(x) - batch + 1, batch):
             idx = perm[lo:lo + batch]
             loss = (((net(x[idx]) - y[idx]) ** 2) * disc).sum() / (disc.sum() * batch)
@@ -117,11 +117,12 @@ def train(genomes, heights, n: int, epochs: int, seed: int) -> tuple[ForwardNet,
 def predictor(net: ForwardNet, unit: float, n: int):
     """genomes (M, 2, k, 4) -> plane-free heights (M, q) at the disc's voxels, metres."""
     disc = disc_mask(n)
+    device = next(net.parameters()).device
 
     def predict(genomes):
-        x = torch.tensor(fiber_maps(np.asarray(genomes), n))
+        x = torch.tensor(fiber_maps(np.asarray(genomes), n), device=device)
         with torch.no_grad():
-            out = torch.cat([net(x[lo:lo + 512]) for lo in range(0, len(x), 512)]).numpy()
+            out = torch.cat([net(x[lo:lo + 512]) for lo in range(0, len(x), 512)]).cpu().numpy()
         return out[:, disc].astype(np.float64) * unit
 
     return predict
@@ -145,6 +146,7 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--search", action="store_true")
     ap.add_argument("--reachable-seed", type=int, default=5)
+    ap.add_argument("--device", default="cpu", help="the net's and the searches' simulator's (cpu, cuda)")
     args = ap.parse_args()
     torch.set_num_threads(2)
     if not args.demos.is_file():
@@ -158,7 +160,7 @@ def main():
     heights = remove_plane(np.nan_to_num(tops[:, disc]).astype(np.float64), plane_basis(n, disc))
     fit, test = slice(0, -args.held), slice(-args.held, None)
     t0 = time.perf_counter()
-    net, unit = train(genomes[fit], heights[fit], n, args.epochs, args.seed)
+    net, unit = train(genomes[fit], heights[fit], n, args.epochs, args.seed, args.device)
     predict = predictor(net, unit, n)
     features = bond_features(genomes, n).astype(np.float64)
     result = {"demos": str(args.demos), "n": n, "fitted": len(genomes) - args.held, "held": args.held,
@@ -188,7 +190,7 @@ def search(args, predict, n: int) -> dict:
         folder = args.out / name
         sys.argv = ["memetic_study.py", "--out", str(folder), "--diameter", str(n), "--named", "",
                     "--reachable", "6", "--reachable-seed", str(args.reachable_seed), "--budget", "480",
-                    "--checkpoints", "160,320,480", "--workers", "0", "--variants",
+                    "--checkpoints", "160,320,480", "--workers", "0", "--device", args.device, "--variants",
                     json.dumps({name: {"population": 16}})]
         memetic_study.main()
         rows = json.loads((folder / "memetic_study.json").read_text())["rows"]
