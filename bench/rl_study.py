@@ -58,6 +58,7 @@ from lockstep import call_all, generation, start_groups, worker_count  # noqa: E
 
 from envs.held_out import held_out_set  # noqa: E402
 from envs.targets import TargetDistribution, random_designs  # noqa: E402
+from optim import amortized  # noqa: E402
 from optim.amortized import (  # noqa: E402
     mask_designs,
     nearest_designs,
@@ -290,6 +291,9 @@ def held_out_part(args, spec: SheetSpec, policy: Path, out: Path, work: Path, st
     model, meta = load_policy(policy)
     targets, paths = held_out_targets(args, spec, work)
     folder = work / "held_out"
+    if args.refine_known is not None:  # a variant of the refinement: its own folders, not a resume of the default's
+        amortized.REFINE_KNOWN = args.refine_known
+        folder = work / f"held_out_known{args.refine_known}"
     t0 = time.perf_counter()
     shot = one_shot(model, meta, [t.heights for t in targets], device=args.device)
     batch_s = time.perf_counter() - t0
@@ -407,6 +411,10 @@ def main():
     ap.add_argument("--validation", type=int, default=24)
     ap.add_argument("--per-family", type=int, default=2, help="held-out targets per family (6 families)")
     ap.add_argument("--refine", type=int, default=100)
+    ap.add_argument("--refine-known", type=int, default=None,
+                    help="the library's nearest designs a refinement starts from as known designs (default: "
+                         "optim.amortized.REFINE_KNOWN; 0: the library's share simulated again, as before); the "
+                         "held-out refinements then go to WORK/held_out_known{N}")
     ap.add_argument("--batch", type=int, default=64, help="the one-batch design's sheets a target (1: none)")
     ap.add_argument("--search", type=int, default=2400)
     ap.add_argument("--work", type=Path, help="run folders (default OUT/work)")
