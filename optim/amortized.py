@@ -412,8 +412,8 @@ def refine(run_dir, target, model, meta: dict, *, budget: int, seed: int = 0, de
     settled tops (j, n, n) of ``nearest`` (a library's shapes), the first REFINE_KNOWN nearest designs are not
     simulated again: the search starts with them as known designs (``Memetic(known=)``), in its pool and its
     surrogate's data at no cost in sheets, and their share of the first generation goes to fresh designs.
-    Returns evolve's summary
-    with ``policy_error`` (the policy's design as simulated in the search) and ``policy_design``."""
+    Returns evolve's summary with ``policy_error`` (the policy's design as simulated in the search) and
+    ``policy_design``."""
     from .evaluate import genome_to_pattern
     from .memetic import Memetic, MemeticConfig, design_key
     from .run import evolve, load_checkpoint

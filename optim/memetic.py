@@ -516,15 +516,22 @@ class Memetic:
         scores = evaluator.score(tops, np.ones(len(tops), bool), np.zeros(len(tops), bool))
         ranks = self._ranks(scores.errors, scores.curvature() if c.curvature > 0 else None)
         keys = [design_key(g, n) for g in genomes]
-        ok = np.isfinite(scores.errors)
+        features = bond_features(genomes, n) if c.screen > 1 else None
         state.data = [None] * c.trials
         for t in range(c.trials):
-            for key, err in zip(keys, scores.errors):
-                state.memo[t][key] = float(err)
-            if c.screen > 1:
-                state.data[t] = (bond_features(genomes[ok], n).astype(np.float16)[-MEMORY:],
-                                 disc_heights(tops[ok])[-MEMORY:])
+            self._remember(state, t, keys, scores.errors, features, tops)
             self._select(state, t, genomes, keys, ranks, scores.errors, tops)
+
+    def _remember(self, state: MemeticState, t: int, keys, errors, features, tops):
+        """Trial t's memo of simulated designs and, when it screens, its surrogate's latest MEMORY sheets."""
+        if self.config.screen > 1:
+            ok = np.isfinite(errors)
+            x, y = features[ok].astype(np.float16), disc_heights(tops[ok])
+            if state.data[t] is not None:
+                x, y = np.concatenate([state.data[t][0], x]), np.concatenate([state.data[t][1], y])
+            state.data[t] = (x[-MEMORY:], y[-MEMORY:])
+        for key, err in zip(keys, errors):
+            state.memo[t][key] = float(err)
 
     def step(self, state: MemeticState, evaluator: Evaluator) -> MemeticState:
         kids = self.propose(state, evaluator)
@@ -604,8 +611,9 @@ class Memetic:
             heights[have] += offset[parents[have]]
         errors = simulation_error(full_tops(heights, n), evaluator.target, align=evaluator.align)
         order = np.argsort(errors, kind="stable")
-        combined = np.flatnonzero((kinds == COMBINED) | (kinds == GIVEN))
-        order = order[(kinds[order] != COMBINED) & (kinds[order] != GIVEN)]
+        always = np.isin(kinds, (COMBINED, GIVEN))
+        combined = np.flatnonzero(always)
+        order = order[~always[order]]
         swaps = kinds[order] == SWAPPED
         ranked = order[swaps]
         own = np.concatenate([combined, ranked[:int(round(c.swap * c.population))]]).astype(int)
@@ -635,15 +643,8 @@ class Memetic:
             part = slice(t * c.population, (t + 1) * c.population)
             errors, tops = scores.errors[part], scores.tops[part]
             ranks = self._ranks(errors, None if curvature is None else curvature[part])
-            if c.screen > 1:
-                ok = np.isfinite(errors)
-                x, y = features[ok].astype(np.float16), disc_heights(tops[ok])
-                if state.data[t] is not None:
-                    x, y = np.concatenate([state.data[t][0], x]), np.concatenate([state.data[t][1], y])
-                state.data[t] = (x[-MEMORY:], y[-MEMORY:])
             keys = [design_key(kid, n) for kid in kids]
-            for key, err in zip(keys, errors):
-                state.memo[t][key] = float(err)
+            self._remember(state, t, keys, errors, features, tops)
             if c.combine > 0:
                 self._record_changes(state, t, kids, parents, errors, tops, n)
             for parent, used, rank in zip(parents, moves, ranks):
