@@ -24,10 +24,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
-
 from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
+from optim.lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
 from optim.masks import load_masks  # noqa: E402
 from optim.memetic import MemeticConfig  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402

@@ -54,8 +54,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
-
 from envs.held_out import held_out_set  # noqa: E402
 from envs.targets import TargetDistribution, random_designs  # noqa: E402
 from optim import amortized  # noqa: E402
@@ -70,6 +68,7 @@ from optim.amortized import (  # noqa: E402
     start_shares,
 )
 from optim.imitation import ImitationConfig  # noqa: E402
+from optim.lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
 from optim.masks import MaskConfig  # noqa: E402
 from optim.memetic import MemeticConfig  # noqa: E402
 from optim.policy import load_policy  # noqa: E402
@@ -253,7 +252,7 @@ def scratch_part(args, spec: SheetSpec, work: Path) -> dict:
     """The memetic search from scratch on every held-out target: at ``--search`` sheets (the default of
     ``fibersheet evolve``: generations of 48) and at ``--refine`` sheets (the refinement's settings, without
     the policy). It does not depend on the policy, so it runs once, every search in lockstep (one simulated
-    batch a generation; ``lockstep.py``), each scored as ``evolve`` scores a .npy target."""
+    batch a generation; ``optim.lockstep``), each scored as ``evolve`` scores a .npy target."""
     relax = RelaxConfig()
     targets, paths = held_out_targets(args, spec, work)
     searches = []

@@ -452,6 +452,18 @@ def cmd_design(args) -> int:
     return 0
 
 
+def cmd_distill(args) -> int:
+    from optim.distill import DistillConfig, distill
+
+    families = tuple(f for f in args.families.split(",") if f)
+    config = DistillConfig(targets=args.targets, budget=args.budget, families=families, seed=args.seed)
+    summary = distill(args.policy, config, device=_device(args.device), workers=args.workers, resume=args.resume)
+    print(f"distilled {summary['distilled']} designs ({summary['sheets']} sheets; the searches' mean error "
+          f"{summary['mean_error']:.2%}) into {args.policy.parent / summary['file']}: design and design --refine "
+          "now look them up with the library")
+    return 0
+
+
 def cmd_compare(args) -> int:
     from optim.compare import compare
     from sim.spec import RelaxConfig
@@ -660,6 +672,24 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--device", default="cpu", help="where to simulate the design: " + DEVICE_HELP)
     d.add_argument("--out", type=Path, help="write the design JSON here (with --held-out: a folder for the results)")
     d.set_defaults(func=cmd_design)
+
+    ds = sub.add_parser("distill", help="run the default optimizer on training targets of a policy and add its "
+                                        "best designs to the policy's library, for design and design --refine")
+    ds.add_argument("--policy", type=Path, required=True, help="a model_seed*.zip written by train --target "
+                                                               "distribution")
+    ds.add_argument("--targets", type=int, default=96,
+                    help="targets drawn from the policy's training distribution, each searched (default 96)")
+    ds.add_argument("--budget", type=int, default=480, help="simulated sheets per target's search (default 480)")
+    ds.add_argument("--families", default="saddle,monkey_saddle",
+                    help="the distribution's families the targets come from, in turn (default saddle,monkey_saddle; "
+                         "the library's random designs already meet the design family's shapes exactly)")
+    ds.add_argument("--seed", type=int, default=0, help="seed of the targets' draw and the searches (default 0)")
+    ds.add_argument("--workers", type=int, default=0,
+                    help="processes for the searches' host work beside the simulator (default 0: none; -1: the "
+                         "cores less two; the results do not depend on it)")
+    ds.add_argument("--device", default="cpu", help="the simulator's device: " + DEVICE_HELP)
+    ds.add_argument("--resume", action="store_true", help="continue an interrupted distillation from its checkpoint")
+    ds.set_defaults(func=cmd_distill)
 
     cp = sub.add_parser("compare", help="compare optimizers on equal budgets of simulated sheets")
     cp.add_argument("--targets", default="saddle,monkey_saddle",

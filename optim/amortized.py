@@ -82,11 +82,30 @@ def one_shot(model, meta: dict, targets, *, device: str = "cpu", relax: RelaxCon
 
 
 def library_path(policy_path) -> Path | None:
-    """The demonstrations that ``train --imitation`` simulated for a policy (demos_seed{s}.npz beside
-    model_seed{s}.zip), or None: a library of designs whose settled shapes are known."""
+    """A policy's library of designs whose settled shapes are known, or None: the demonstrations that ``train
+    --imitation`` simulated (demos_seed{s}.npz beside model_seed{s}.zip), or where it has none the search's
+    answers that ``distill`` wrote (distilled_seed{s}.npz). ``library_arrays`` reads the two together."""
+    from .distill import distilled_path
+
     path = Path(policy_path)
-    library = path.with_name(path.stem.replace("model_seed", "demos_seed", 1) + ".npz")
-    return library if path.stem.startswith("model_seed") and library.exists() else None
+    if not path.stem.startswith("model_seed"):
+        return None
+    demos = path.with_name(path.stem.replace("model_seed", "demos_seed", 1) + ".npz")
+    for library in (demos, distilled_path(path)):
+        if library.exists():
+            return library
+    return None
+
+
+def distilled_count(policy_path) -> int:
+    """How many designs ``distill`` added to the policy's library (0: none)."""
+    from .distill import distilled_path
+
+    path = distilled_path(policy_path)
+    if not Path(policy_path).stem.startswith("model_seed") or not path.exists():
+        return 0
+    with np.load(path) as saved:
+        return len(saved["genomes"])
 
 
 def _stamp(path) -> tuple[str, int, int]:
@@ -98,18 +117,30 @@ def _stamp(path) -> tuple[str, int, int]:
 
 
 @lru_cache(maxsize=2)
-def _library_arrays(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray, np.ndarray]:
-    with np.load(path) as saved:
-        shapes, genomes = saved["targets"], saved["genomes"]
+def _library_arrays(*stamps: tuple[str, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    shapes, genomes = [], []
+    for path, _, _ in stamps:
+        with np.load(path) as saved:
+            shapes.append(saved["targets"].astype(np.float32, copy=False))
+            genomes.append(saved["genomes"])
+    shapes, genomes = (np.concatenate(shapes), np.concatenate(genomes)) if len(stamps) > 1 else (shapes[0],
+                                                                                                 genomes[0])
     shapes.setflags(write=False)  # shared by every later lookup
     genomes.setflags(write=False)
     return shapes, genomes
 
 
 def library_arrays(library) -> tuple[np.ndarray, np.ndarray]:
-    """(shapes float32 (L, n, n), genomes int64 (L, 2, k, 4)) of a library, read once per process and file:
-    a designer asked for many targets one call at a time should not read tens of megabytes for each."""
-    return _library_arrays(*_stamp(library))
+    """(shapes float32 (L, n, n), genomes int64 (L, 2, k, 4)) of a library, with the distilled designs beside a
+    demonstrations file after its own (``optim.distill``), read once per process and set of files: a designer
+    asked for many targets one call at a time should not read tens of megabytes for each."""
+    library = Path(library)
+    files = [library]
+    if library.stem.startswith("demos_seed"):
+        distilled = library.with_name(library.stem.replace("demos_seed", "distilled_seed", 1) + ".npz")
+        if distilled.exists():
+            files.append(distilled)
+    return _library_arrays(*[_stamp(f) for f in files])
 
 
 @lru_cache(maxsize=2)
@@ -525,7 +556,8 @@ def held_out_report(policy_path, out, *, refine_sheets: int = 0, batch: int = 1,
                        batch_single_s=batch_single_s)
     if library is not None:
         summary.update(library=_stats([r["library_error"] for r in rows], rows), library_path=str(library),
-                       library_s=library_s)
+                       library_s=library_s, library_designs=len(library_arrays(library)[1]),
+                       library_distilled=distilled_count(policy_path))
     (out / "held_out.json").write_text(json.dumps(summary, indent=1))
     (out / "held_out.md").write_text(held_out_markdown(summary))
     from sim.fibers import FiberPattern
@@ -581,8 +613,12 @@ def held_out_markdown(summary: dict) -> str:
         lines.append(f"One batch: {summary['batch_single_s']:.2f} s for one target's {summary['batch_sheets']} "
                      "candidates with their simulation, the library's nearest among them.")
     if lib:
-        lines.append(f"Library: the design among {summary['library_path']}'s whose settled shape is nearest the "
-                     f"target, {summary['library_s'] * 1e3:.0f} ms a target, nothing simulated.")
+        size = f"the {summary['library_designs']:,} designs" if "library_designs" in summary else "the designs"
+        distilled = summary.get("library_distilled", 0)
+        lines.append(f"Library: the design among {size} of {summary['library_path']}"
+                     + (f" ({distilled} of them distilled from the search)" if distilled else "")
+                     + f" whose settled shape is nearest the target, {summary['library_s'] * 1e3:.0f} ms a target, "
+                     "nothing simulated.")
     return "\n".join(lines) + "\n"
 
 

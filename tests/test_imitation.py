@@ -349,3 +349,78 @@ def test_one_batch_simulates_its_candidates_together_and_gives_the_best(imitated
                                                             "--batch is for the one-shot design")):
         assert main(["design", "--policy", str(policy), "--target", target, *bad]) == 2
         assert message in capsys.readouterr().err
+
+
+def test_distill_adds_the_searchs_answers_to_the_library_and_resumes_exactly(imitated, tmp_path, monkeypatch):
+    import shutil
+
+    import optim.lockstep as lockstep
+    from optim.distill import DistillConfig, DistillError, distill, distilled_path
+
+    config = DistillConfig(targets=2, budget=32, population=16, checkpoint_s=1e-9)
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    for run in (whole, cut):
+        shutil.copytree(imitated, run)
+    summary = distill(whole / "model_seed0.zip", config, progress=False)
+    assert summary["distilled"] == 2 and summary["sheets"] == 2 * 32 + 2
+    demos, _ = library_arrays(whole / "demos_seed0.npz")
+    with np.load(distilled_path(whole / "model_seed0.zip")) as saved:
+        shapes, genomes, errors = saved["targets"], saved["genomes"], saved["errors"]
+    assert len(demos) == len(np.load(imitated / "demos_seed0.npz")["genomes"]) + 2
+    assert np.allclose(errors, summary["errors"]) and not (whole / "distill_seed0.pkl").exists()
+    card = json.loads((whole / "model_seed0.card.json").read_text())
+    assert card["distilled"]["distilled"] == 2 and card["distilled"]["config"]["budget"] == 32
+    # design looks the distilled shapes up with the demonstrations: a target that is one gets its design.
+    np.save(tmp_path / "t.npy", shapes[1])
+    found = design(whole / "model_seed0.zip", str(tmp_path / "t.npy"))
+    assert found["library_error"] < 1e-6 and found["design"] == genome_to_pattern(genomes[1]).to_dict()
+    # Killed after its first generation, a distillation resumes from its checkpoint and ends as the whole one.
+    real = lockstep.generation
+    calls = []
+
+    def killed(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(lockstep, "generation", killed)
+    with pytest.raises(KeyboardInterrupt):
+        distill(cut / "model_seed0.zip", config, progress=False)
+    monkeypatch.setattr(lockstep, "generation", real)
+    assert (cut / "distill_seed0.pkl").exists() and not distilled_path(cut / "model_seed0.zip").exists()
+    with pytest.raises(DistillError, match="--resume"):
+        distill(cut / "model_seed0.zip", config, progress=False)
+    with pytest.raises(DistillError, match="other settings"):
+        distill(cut / "model_seed0.zip", DistillConfig(targets=3, budget=32, population=16), resume=True,
+                progress=False)
+    again = distill(cut / "model_seed0.zip", config, resume=True, progress=False)
+    with np.load(distilled_path(cut / "model_seed0.zip")) as saved:
+        assert np.array_equal(saved["genomes"], genomes) and np.allclose(saved["targets"], shapes, equal_nan=True)
+    assert again["errors"] == summary["errors"] and again["sheets"] == summary["sheets"]
+    # Once written, the library is kept unless asked to resume (which gives the summary) or the file is deleted.
+    with pytest.raises(DistillError, match="distilled already"):
+        distill(whole / "model_seed0.zip", config, progress=False)
+    assert distill(whole / "model_seed0.zip", config, resume=True, progress=False)["errors"] == summary["errors"]
+    with pytest.raises(DistillError, match="nothing to resume"):
+        distill(_fresh(imitated, tmp_path / "fresh"), config, resume=True, progress=False)
+
+
+def _fresh(imitated, run):
+    import shutil
+
+    shutil.copytree(imitated, run)
+    return run / "model_seed0.zip"
+
+
+@pytest.mark.parametrize("settings, match", [
+    (dict(budget=8, population=16), "less than one generation"),
+    (dict(families=("cylinder",)), "families"),
+    (dict(targets=0), "targets"),
+    (dict(seed=-1), "seed"),
+])
+def test_bad_distill_settings_are_a_clear_error(settings, match):
+    from optim.distill import DistillConfig, DistillError
+
+    with pytest.raises(DistillError, match=match):
+        DistillConfig(**settings)

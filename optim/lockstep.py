@@ -1,7 +1,7 @@
 """Many memetic searches stepped in lockstep: each generation, every search proposes its children, all of
 them are simulated in one batch, and each search scores its own slice. A search's errors do not depend on
-what shares its batch. The searches' host work (the surrogate, the swaps, the combinations) runs in worker
-processes while the main process keeps the GPU. Used by ``memetic_study.py`` and ``rl_study.py``.
+what shares its batch. The searches' host work (the surrogate, the swaps, the combinations) may run in worker
+processes while the main process keeps the GPU. Used by ``optim.distill`` and the studies in bench/.
 
 A search is a dict: {"config": MemeticConfig, "budget": sheets, "top": (n, n) target, metres, "align": as
 ``Evaluator``'s, optionally "initial": designs its first generation starts from}; other keys are the caller's.
@@ -11,17 +11,14 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from sim import RelaxConfig, SheetSpec, simulate
 
-from optim import surrogate  # noqa: E402
-from optim.evaluate import Evaluator, genome_to_pattern  # noqa: E402
-from optim.memetic import Memetic  # noqa: E402
-from optim.trials import one_blas_thread  # noqa: E402
-from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
+from . import surrogate
+from .evaluate import Evaluator, genome_to_pattern
+from .memetic import Memetic
+from .trials import one_blas_thread
 
 
 def generation(groups: list, n: int, device: str, timing: dict, relax: RelaxConfig = RelaxConfig()) -> int | None:
@@ -52,9 +49,10 @@ def generation(groups: list, n: int, device: str, timing: dict, relax: RelaxConf
 
 
 class Group:
-    """Some of the study's searches, stepped together: propose, then absorb their simulated sheets."""
+    """Some of the searches, stepped together: propose, then absorb their simulated sheets. states: the
+    searches' ``MemeticState``s from ``snapshot`` to go on from (a resumed run), else each starts afresh."""
 
-    def __init__(self, searches: list[dict], n: int, run_length: float | None = None):
+    def __init__(self, searches: list[dict], n: int, run_length: float | None = None, states: list | None = None):
         if run_length is not None:  # set here, so that a worker process sets it for its own searches too
             surrogate.RUN_LENGTH = run_length
         spec = SheetSpec(diameter_voxels=n)
@@ -62,7 +60,12 @@ class Group:
         self.budgets = [s["budget"] for s in searches]
         self.items = [(Memetic(s["config"], initial=s.get("initial")), Evaluator(s["top"], spec, align=s["align"]))
                       for s in searches]
-        self.states = [m.start_state(e) for m, e in self.items]
+        if states is None:
+            self.states = [m.start_state(e) for m, e in self.items]
+        else:
+            self.states = list(states)
+            for (_, e), st in zip(self.items, self.states):
+                e.evaluations = st.evaluations
 
     def __len__(self):
         return len(self.items)
@@ -78,6 +81,10 @@ class Group:
             if part is not None:
                 m.absorb(st, e.score(*part), self.n)
 
+    def snapshot(self) -> list:
+        """The searches' states, between two generations: what a checkpoint keeps."""
+        return self.states
+
     def results(self) -> list:
         return [(st.history, float(st.best_errors[0]), st.evaluations, st.best_genomes[0].tolist())
                 for st in self.states]
@@ -86,9 +93,9 @@ class Group:
         pass
 
 
-def serve(conn, searches, n, run_length):
+def serve(conn, searches, n, run_length, states):
     """A worker process: owns a Group and answers the main process's calls on conn."""
-    group = Group(searches, n, run_length)
+    group = Group(searches, n, run_length, states)
     while True:
         name, arg = conn.recv()
         if name == "close":
@@ -100,17 +107,20 @@ class Remote:
     """A Group in a worker process, so the searches' host work (the surrogate above all) runs in parallel
     while the main process keeps the GPU."""
 
-    def __init__(self, context, searches, n, run_length):
+    def __init__(self, context, searches, n, run_length, states=None):
         self.size = len(searches)
         self.conn, theirs = context.Pipe()
-        self.process = context.Process(target=serve, args=(theirs, searches, n, run_length), daemon=True)
+        self.process = context.Process(target=serve, args=(theirs, searches, n, run_length, states), daemon=True)
         self.process.start()
 
     def __len__(self):
         return self.size
 
     def close(self):
-        self.conn.send(("close", ()))
+        try:
+            self.conn.send(("close", ()))
+        except OSError:  # the worker is gone already (its own error is the one to show)
+            pass
         self.process.join()
 
 
@@ -130,16 +140,22 @@ def worker_count(requested: int, searches: int) -> int:
     return min(requested if requested >= 0 else max(1, (os.cpu_count() or 2) - 2), searches)
 
 
-def start_groups(searches, workers, n, run_length=None) -> list:
-    """One in-process Group for workers <= 1, else one worker process per share of the searches."""
+def start_groups(searches, workers, n, run_length=None, states=None) -> list:
+    """One in-process Group for workers <= 1, else one worker process per share of the searches; states: as
+    ``Group``'s, one per search."""
     if workers <= 1:
-        return [Group(searches, n, run_length)]
+        return [Group(searches, n, run_length, states)]
     context = multiprocessing.get_context("spawn")
     # Contiguous shares keep the rows in the searches' order.
     shares, at = [], 0
     for i in range(workers):
         size = len(searches) // workers + (i < len(searches) % workers)
-        shares.append(searches[at:at + size])
+        shares.append((searches[at:at + size], None if states is None else states[at:at + size]))
         at += size
     with one_blas_thread():  # the workers already take a core each
-        return [Remote(context, share, n, run_length) for share in shares]
+        return [Remote(context, share, n, run_length, saved) for share, saved in shares]
+
+
+def snapshot(groups: list) -> list:
+    """Every search's state, in the searches' order."""
+    return [st for got in call_all(groups, "snapshot") for st in got]
