@@ -49,6 +49,8 @@ def main(argv=None):
     summary["distill_s"] = time.perf_counter() - t0
     print(f"distilled {summary['distilled']} of {args.targets} designs in {summary['distill_s']:.0f} s; the "
           f"searches' mean error {100 * summary['mean_error']:.2f} %", flush=True)
+    record = args.out / "distilled.json"  # written after each part, so a cut call keeps what it finished
+    record.write_text(json.dumps(summary, indent=1))
     if args.score:
         for label, path in (("before", args.policy), ("after", copy / args.policy.name)):
             s = held_out_report(path, args.out / label, refine_sheets=args.score, device=args.device, progress=False)
@@ -57,7 +59,7 @@ def main(argv=None):
                                       for r in s["rows"]]
             print(f"{label}: library {100 * s['library']['mean_error']:.2f} %, policy + {args.score} sheets "
                   f"{100 * s['refined']['mean_error']:.2f} %", flush=True)
-    (args.out / "distilled.json").write_text(json.dumps(summary, indent=1))
+            record.write_text(json.dumps(summary, indent=1))
 
 
 if __name__ == "__main__":
