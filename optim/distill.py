@@ -107,6 +107,9 @@ def distill(policy_path, config: DistillConfig = DistillConfig(), *, device: str
     from .run import read_pickle, save_checkpoint, write_json
     from .tb import ScalarWriter
 
+    if not isinstance(workers, int) or workers < -1:
+        raise DistillError(f"workers must be -1 (the cores less two), 0 (none) or a number of processes, "
+                           f"got {workers!r}")
     policy_path = Path(policy_path)
     if not policy_path.stem.startswith("model_seed"):
         raise DistillError(f"{policy_path}: pass a model_seed*.zip written by 'fibersheet train'")

@@ -361,6 +361,10 @@ def test_distill_adds_the_searchs_answers_to_the_library_and_resumes_exactly(imi
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     for run in (whole, cut):
         shutil.copytree(imitated, run)
+    with pytest.raises(DistillError, match="workers"):
+        distill(whole / "model_seed0.zip", config, workers=-3, progress=False)
+    with pytest.raises(DistillError, match="model_seed"):
+        distill(whole / "config.json", config, progress=False)
     summary = distill(whole / "model_seed0.zip", config, progress=False)
     assert summary["distilled"] == 2 and summary["sheets"] == 2 * 32 + 2
     demos, _ = library_arrays(whole / "demos_seed0.npz")
