@@ -32,6 +32,7 @@ def main(argv=None):
     p.add_argument("--targets", type=int, default=96, help="training targets searched")
     p.add_argument("--families", default="saddle,monkey_saddle")
     p.add_argument("--budget", type=int, default=480, help="sheets per training target's search")
+    p.add_argument("--keep", type=int, default=1, help="designs kept per search (its best, then its pool's)")
     p.add_argument("--seed", type=int, default=0, help="the training targets' draw")
     p.add_argument("--score", type=int, default=0, help="with N > 0: score both libraries on the held-out set, "
                    "policy + N sheets of refinement")
@@ -39,7 +40,7 @@ def main(argv=None):
     p.add_argument("--workers", type=int, default=0, help="worker processes for the searches' host work")
     args = p.parse_args(argv)
     config = DistillConfig(targets=args.targets, budget=args.budget,
-                           families=tuple(f for f in args.families.split(",") if f), seed=args.seed)
+                           families=tuple(f for f in args.families.split(",") if f), keep=args.keep, seed=args.seed)
     copy = args.out / "policy"
     if not copy.exists():
         shutil.copytree(args.policy.parent, copy, ignore=shutil.ignore_patterns("distill*", "tb"))

@@ -456,7 +456,8 @@ def cmd_distill(args) -> int:
     from optim.distill import DistillConfig, distill
 
     families = tuple(f for f in args.families.split(",") if f)
-    config = DistillConfig(targets=args.targets, budget=args.budget, families=families, seed=args.seed)
+    config = DistillConfig(targets=args.targets, budget=args.budget, families=families, keep=args.keep,
+                           seed=args.seed)
     summary = distill(args.policy, config, device=_device(args.device), workers=args.workers, resume=args.resume)
     print(f"distilled {summary['distilled']} designs ({summary['sheets']} sheets; the searches' mean error "
           f"{summary['mean_error']:.2%}) into {args.policy.parent / summary['file']}: design and design --refine "
@@ -683,6 +684,8 @@ def build_parser() -> argparse.ArgumentParser:
     ds.add_argument("--families", default="saddle,monkey_saddle",
                     help="the distribution's families the targets come from, in turn (default saddle,monkey_saddle; "
                          "the library's random designs already meet the design family's shapes exactly)")
+    ds.add_argument("--keep", type=int, default=1,
+                    help="designs kept per target's search: its best, then its final pool's by rank (default 1)")
     ds.add_argument("--seed", type=int, default=0, help="seed of the targets' draw and the searches (default 0)")
     ds.add_argument("--workers", type=int, default=0,
                     help="processes for the searches' host work beside the simulator (default 0: none; -1: the "

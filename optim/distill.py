@@ -36,18 +36,20 @@ class DistillError(ValueError):
 @dataclass(frozen=True, kw_only=True)
 class DistillConfig:
     """targets: training targets searched, the families taken in turn; budget: sheets per target's search;
-    population: sheets per generation (the default optimizer's 48); seed: the targets' draw and the searches'
-    seeds; checkpoint_s: seconds between checkpoints at most (a generation boundary after that long)."""
+    population: sheets per generation (the default optimizer's 48); keep: designs kept per search, its best
+    and then its final pool's by rank; seed: the targets' draw and the searches' seeds; checkpoint_s: seconds
+    between checkpoints at most (a generation boundary after that long)."""
 
     targets: int = 96
     budget: int = 480
     families: tuple[str, ...] = FAMILIES
     population: int = 48
+    keep: int = 1
     seed: int = 0
     checkpoint_s: float = 60.0
 
     def __post_init__(self):
-        for name in ("targets", "budget", "population"):
+        for name in ("targets", "budget", "population", "keep"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise DistillError(f"distill {name} must be a positive integer, got {value!r}")
@@ -160,18 +162,19 @@ def distill(policy_path, config: DistillConfig = DistillConfig(), *, device: str
                 save_checkpoint(checkpoint, {"settings": settings, "generation": done, "states": snapshot(groups)})
                 last = time.perf_counter()
         results = [r for got in call_all(groups, "results") for r in got]
+        kept = [d for got in call_all(groups, "designs", [(config.keep,)] * len(groups)) for d in got]
     finally:
         bar.close()
         writer.close()
         for g in groups:
             g.close()
-    genomes = np.stack([np.asarray(r[3], np.int64) for r in results])
+    genomes = np.concatenate(kept).astype(np.int64)
+    source = np.repeat(np.arange(len(kept)), [len(d) for d in kept])  # the target each design was found for
     settled = simulate([genome_to_pattern(g) for g in genomes], spec=spec, config=relax, device=device)
     keep = settled.converged & ~settled.diverged
     if not keep.any():
         raise DistillError("no distilled design settled; nothing was written")
-    np.savez(out, targets=settled.top[keep].astype(np.float32), genomes=genomes[keep],
-             errors=np.array([r[1] for r in results])[keep])
+    np.savez(out, targets=settled.top[keep].astype(np.float32), genomes=genomes[keep], source=source[keep])
     summary = {**settings, "distilled": int(keep.sum()), "sheets": int(sum(r[2] for r in results)) + len(genomes),
                "errors": [r[1] for r in results], "mean_error": float(np.mean([r[1] for r in results])),
                "draws": draws, "file": out.name}

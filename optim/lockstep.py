@@ -13,6 +13,8 @@ import multiprocessing
 import os
 import time
 
+import numpy as np
+
 from sim import RelaxConfig, SheetSpec, simulate
 
 from . import surrogate
@@ -84,6 +86,21 @@ class Group:
     def snapshot(self) -> list:
         """The searches' states, between two generations: what a checkpoint keeps."""
         return self.states
+
+    def designs(self, count: int) -> list:
+        """Per search, up to ``count`` distinct designs (j, 2, k, 4): its best, then its pool's by rank."""
+        from .memetic import design_key
+
+        out = []
+        for st in self.states:
+            found, keys = [], set()
+            for g in [st.best_genomes[0], *st.pool[0]]:
+                key = design_key(g, self.n)
+                if key not in keys and len(found) < count:
+                    found.append(g)
+                    keys.add(key)
+            out.append(np.stack(found))
+        return out
 
     def results(self) -> list:
         return [(st.history, float(st.best_errors[0]), st.evaluations, st.best_genomes[0].tolist())

@@ -369,15 +369,23 @@ def test_distill_adds_the_searchs_answers_to_the_library_and_resumes_exactly(imi
     assert summary["distilled"] == 2 and summary["sheets"] == 2 * 32 + 2
     demos, _ = library_arrays(whole / "demos_seed0.npz")
     with np.load(distilled_path(whole / "model_seed0.zip")) as saved:
-        shapes, genomes, errors = saved["targets"], saved["genomes"], saved["errors"]
+        shapes, genomes, source = saved["targets"], saved["genomes"], saved["source"]
     assert len(demos) == len(np.load(imitated / "demos_seed0.npz")["genomes"]) + 2
-    assert np.allclose(errors, summary["errors"]) and not (whole / "distill_seed0.pkl").exists()
+    assert list(source) == [0, 1] and not (whole / "distill_seed0.pkl").exists()
     card = json.loads((whole / "model_seed0.card.json").read_text())
     assert card["distilled"]["distilled"] == 2 and card["distilled"]["config"]["budget"] == 32
     # design looks the distilled shapes up with the demonstrations: a target that is one gets its design.
     np.save(tmp_path / "t.npy", shapes[1])
     found = design(whole / "model_seed0.zip", str(tmp_path / "t.npy"))
     assert found["library_error"] < 1e-6 and found["design"] == genome_to_pattern(genomes[1]).to_dict()
+    # With keep, each search also gives its pool's next designs by rank, after its best.
+    many = distill(_fresh(imitated, tmp_path / "many"), DistillConfig(targets=2, budget=32, population=16, keep=3),
+                   progress=False)
+    with np.load(tmp_path / "many" / "distilled_seed0.npz") as saved:
+        assert many["distilled"] == len(saved["genomes"]) > 2 and np.all(np.diff(saved["source"]) >= 0)
+        assert np.bincount(saved["source"]).max() <= 3
+        firsts = [int(np.flatnonzero(saved["source"] == t)[0]) for t in (0, 1)]
+        assert np.array_equal(saved["genomes"][firsts], genomes)
     # Killed after its first generation, a distillation resumes from its checkpoint and ends as the whole one.
     real = lockstep.generation
     calls = []
