@@ -48,7 +48,7 @@ def main(argv=None):
     summary = distill(copy / args.policy.name, config, device=args.device, workers=args.workers,
                       resume=any(copy.glob("distill_seed*.pkl")))  # a cut call goes on where it stopped
     summary["distill_s"] = time.perf_counter() - t0
-    print(f"distilled {summary['distilled']} of {args.targets} designs in {summary['distill_s']:.0f} s; the "
+    print(f"distilled {summary['distilled']} designs from {args.targets} targets in {summary['distill_s']:.0f} s; the "
           f"searches' mean error {100 * summary['mean_error']:.2f} %", flush=True)
     record = args.out / "distilled.json"  # written after each part, so a cut call keeps what it finished
     record.write_text(json.dumps(summary, indent=1))
