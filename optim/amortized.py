@@ -134,12 +134,12 @@ def library_arrays(library) -> tuple[np.ndarray, np.ndarray]:
     """(shapes float32 (L, n, n), genomes int64 (L, 2, k, 4)) of a library, with the distilled designs beside a
     demonstrations file after its own (``optim.distill``), read once per process and set of files: a designer
     asked for many targets one call at a time should not read tens of megabytes for each."""
+    from .distill import distilled_path
+
     library = Path(library)
     files = [library]
-    if library.stem.startswith("demos_seed"):
-        distilled = library.with_name(library.stem.replace("demos_seed", "distilled_seed", 1) + ".npz")
-        if distilled.exists():
-            files.append(distilled)
+    if library.stem.startswith("demos_seed") and distilled_path(library).exists():
+        files.append(distilled_path(library))
     return _library_arrays(*[_stamp(f) for f in files])
 
 

@@ -67,10 +67,10 @@ class DistillConfig:
         return {**asdict(self), "families": list(self.families)}
 
 
-def distilled_path(policy_path) -> Path:
-    """distilled_seed{s}.npz beside model_seed{s}.zip."""
-    path = Path(policy_path)
-    return path.with_name(path.stem.replace("model_seed", "distilled_seed", 1) + ".npz")
+def distilled_path(path) -> Path:
+    """distilled_seed{s}.npz beside a policy's model_seed{s}.zip (or its demos_seed{s}.npz)."""
+    path = Path(path)
+    return path.with_name("distilled_seed" + path.stem.partition("_seed")[2] + ".npz")
 
 
 def _files(policy_path) -> tuple[Path, Path, Path]:
@@ -105,7 +105,7 @@ def distill(policy_path, config: DistillConfig = DistillConfig(), *, device: str
 
     from .lockstep import call_all, generation, snapshot, start_groups, worker_count
     from .memetic import MemeticConfig
-    from .policy import PolicyError, card_path, load_policy
+    from .policy import PolicyError, card_path, policy_meta
     from .run import read_pickle, save_checkpoint, write_json
     from .tb import ScalarWriter
 
@@ -115,7 +115,7 @@ def distill(policy_path, config: DistillConfig = DistillConfig(), *, device: str
     policy_path = Path(policy_path)
     if not policy_path.stem.startswith("model_seed"):
         raise DistillError(f"{policy_path}: pass a model_seed*.zip written by 'fibersheet train'")
-    _, meta = load_policy(policy_path)
+    meta = policy_meta(policy_path)  # the network itself is not needed
     if meta.get("target") != "distribution":
         raise PolicyError(f"{policy_path}: trained on one target ({meta.get('target')}), not the distribution; "
                           "there is no training distribution to distill")

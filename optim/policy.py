@@ -125,11 +125,9 @@ def card_path(model_path) -> Path:
     return Path(model_path).with_suffix(".card.json")
 
 
-def load_policy(path):
-    """(model, metadata) from a model_seed*.zip written by ``train``: the metadata is its model card, or the run's
-    config.json for a policy trained before cards were written."""
-    from .rl import algo_class
-
+def policy_meta(path) -> dict:
+    """The metadata of a model_seed*.zip written by ``train``: its model card, or the run's config.json for a
+    policy trained before cards were written."""
     path = Path(path)
     if not path.exists():
         raise PolicyError(f"{path}: no such policy file")
@@ -143,6 +141,15 @@ def load_policy(path):
                           "'fibersheet train'")
     meta.setdefault("action", "box")
     meta.setdefault("reward", "final")
+    return meta
+
+
+def load_policy(path):
+    """(model, metadata) from a model_seed*.zip written by ``train`` (metadata: ``policy_meta``)."""
+    from .rl import algo_class
+
+    path = Path(path)
+    meta = policy_meta(path)
     try:
         model = algo_class(meta.get("algo", "ppo")).load(path, device="cpu")
     except Exception as exc:  # SB3 raises many kinds on a bad zip
