@@ -616,7 +616,10 @@ class Memetic:
         order = order[~always[order]]
         swaps = kinds[order] == SWAPPED
         ranked = order[swaps]
-        own = np.concatenate([combined, ranked[:int(round(c.swap * c.population))]]).astype(int)
+        # The given designs and combinations come first; the swaps' share is what they leave of it.
+        combined = combined[:c.population]
+        swap = max(0, min(int(round(c.swap * c.population)), c.population - len(combined)))
+        own = np.concatenate([combined, ranked[:swap]]).astype(int)
         order = np.concatenate([order[~swaps], ranked[len(own) - len(combined):]])  # leftover swaps last
         count = c.population - len(own)
         trusted = int(round((1 - EXPLORE) * count))

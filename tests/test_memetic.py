@@ -554,6 +554,23 @@ def test_known_designs_start_the_pool_and_cost_no_sheets(axis_target):
         Memetic(config, known=(np.stack([other, exact]), tops[:, :11, :11])).start_state(evaluator)
 
 
+def test_given_designs_beside_enough_known_ones_fill_a_screened_first_generation(axis_target):
+    """Known designs enough for the surrogate screen the first generation; the designs handed in are simulated
+    whatever it says, and when they are nearly the whole generation the swaps get only what they leave."""
+    rng = np.random.default_rng(3)
+    known = rng.integers(0, 15, size=(8, 2, 3, 4))
+    tops = simulate([genome_to_pattern(g) for g in known], spec=TINY).top
+    given = rng.integers(0, 15, size=(7, 2, 3, 4))
+    method = Memetic(MemeticConfig(fibers_per_face=3, population=8, seed=0), initial=given, known=(known, tops))
+    evaluator = Evaluator(axis_target, TINY)
+    state = method.start_state(evaluator)
+    kids = method.propose(state, evaluator)
+    assert len(kids) == 8
+    assert {design_key(g, 15) for g in given} <= {design_key(k, 15) for k in kids}
+    state = method.absorb(state, evaluator(kids), 15)
+    assert state.evaluations == 8
+
+
 @pytest.fixture
 def additive(monkeypatch):
     """Unweighted bonds, which add up fiber by fiber: weighted by run length, two crossing fibers merge their
