@@ -273,6 +273,10 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
                 clock(state.generation, started)
                 bar.update(1)
                 bar.set_postfix(best=f"{best_error():.2%}")
+            if exact() and bar.n < bar.total:  # a run that found the target's own shape ends the bar full
+                bar.total = bar.n
+                bar.set_postfix(best=f"{best_error():.2%}", stopped="exact")
+                bar.refresh()
     finally:
         if hasattr(method, "close"):  # worker processes, if the method started any
             method.close()
