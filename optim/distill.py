@@ -154,7 +154,7 @@ def distill(policy_path, config: DistillConfig = DistillConfig(), *, device: str
     try:
         while generation(groups, n, device, timing, relax) is not None:
             done += 1
-            best = [r[1] for got in call_all(groups, "results") for r in got]
+            best = [e for got in call_all(groups, "best_errors") for e in got]
             writer.add_scalar("distill/mean_best_error", float(np.mean(best)), done * config.population)
             bar.set_postfix(mean_best=f"{100 * np.mean(best):.1f}%", refresh=False)
             bar.update()

@@ -102,6 +102,10 @@ class Group:
             out.append(np.stack(found))
         return out
 
+    def best_errors(self) -> list:
+        """Each search's best error so far (what a progress line needs, without ``results``' histories)."""
+        return [float(st.best_errors[0]) for st in self.states]
+
     def results(self) -> list:
         return [(st.history, float(st.best_errors[0]), st.evaluations, st.best_genomes[0].tolist())
                 for st in self.states]
