@@ -400,8 +400,9 @@ def refine_library(population: int) -> int:
 
 def refine_population(budget: int) -> int:
     """Sheets per generation of a refinement: 48 (the default optimizer's) for long ones, fewer for short ones
-    so that even 100 sheets give five generations around the policy's design."""
-    return min(48, max(2, budget // 5))
+    so that 100 sheets give ten generations around the policy's design (ten of 10 beat five of 20 on every
+    seed and library measured: bench/NOTES.md, "The refinement's generation size")."""
+    return min(48, max(2, budget // 10))
 
 
 def mask_designs(policy_path, meta: dict, targets, count: int, seed: int) -> list[np.ndarray] | None:

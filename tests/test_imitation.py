@@ -243,7 +243,7 @@ def test_train_imitates_before_reinforcement_learning(imitated, tmp_path):
     near = nearest_designs(policy, model, meta, [str(tmp_path / "t.npy")], 1)
     decodes = mask_designs(policy, meta, [str(tmp_path / "t.npy")], 1, seed=0)
     assert decodes[0].shape == (1, 2, 5, 4)
-    refine(tmp_path / "refine", str(tmp_path / "t.npy"), model, meta, budget=20, nearest=near[0][0],
+    refine(tmp_path / "refine", str(tmp_path / "t.npy"), model, meta, budget=40, nearest=near[0][0],
            masks=decodes[0], progress=False)
     start = json.loads((tmp_path / "refine" / "policy.json").read_text())
     assert genome.tolist() in start["initial_designs"] and decodes[0][0].tolist() in start["initial_designs"]
@@ -251,7 +251,7 @@ def test_train_imitates_before_reinforcement_learning(imitated, tmp_path):
     # So does the command line's.
     from fibersheet.cli import main
 
-    assert main(["design", "--policy", str(policy), "--target", str(tmp_path / "t.npy"), "--refine", "20",
+    assert main(["design", "--policy", str(policy), "--target", str(tmp_path / "t.npy"), "--refine", "40",
                  "--run", str(tmp_path / "cli"), "--out", str(tmp_path / "cli.json")]) == 0
     cli_start = json.loads((tmp_path / "cli" / "policy.json").read_text())
     assert cli_start["starts"] == {"policy": 1, "library": 1, "masks": 1}
