@@ -153,12 +153,20 @@ def fibers_per_face(args, n: int) -> int:
 
 
 def cmd_evolve(args) -> int:
-    from optim.methods import make_method
+    from optim.methods import generations_for, make_method, population_for
     from optim.run import check_budget, evolve, run_estimate
 
     preset = QUICK if args.quick else PAPER
     if args.method in ("memetic", "ngopt"):
         preset = {**preset, **BATCHED["quick" if args.quick else "paper"]}
+    # A budget sets what the preset would guess: the memetic search's generation size, and the generations
+    # that spend it (the presets' 50 of 48 would stop a budget of 10,000 at 2,400 sheets).
+    if args.budget is not None and args.budget > 0:
+        if args.method == "memetic" and args.population is None:
+            preset = {**preset, "population": population_for(args.budget)}
+        if args.generations is None:
+            population = preset["population"] if args.population is None else args.population
+            preset = {**preset, "generations": generations_for(args.method, population, args.budget)}
     pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
     spec = sheet_spec(args, preset["diameter"])
     k = fibers_per_face(args, spec.diameter_voxels)
@@ -536,10 +544,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")
     e.add_argument("--fibers-per-face", type=int, help="fibers on each face (default 5; 7 for monkey_saddle)")
     e.add_argument("--population", type=int,
-                   help="new sheets per generation (default 20, memetic/ngopt 48; --quick 10, memetic/ngopt 16)")
+                   help="new sheets per generation (default 20, memetic/ngopt 48; --quick 10, memetic/ngopt 16; "
+                        "with --budget B, memetic B / 30, 16 to 48, 8 under 240)")
     e.add_argument("--generations", type=int,
                    help="generations, the initial one included "
-                        "(default 120, memetic/ngopt 50; --quick 10, memetic/ngopt 15)")
+                        "(default 120, memetic/ngopt 50; --quick 10, memetic/ngopt 15; with --budget, as many as "
+                        "it pays for)")
     e.add_argument("--trials", type=int, help="independent trials run side by side (default 3)")
     e.add_argument("--seed", type=int, default=0, help="seed of every trial's random stream (default 0)")
     add_sheet_options(e, "50, --quick 25")

@@ -110,8 +110,9 @@ def search_size(method: str, settings: GridSettings) -> tuple[int, int]:
     population = base if settings.population is None else settings.population * base // 20
     if settings.budget < population:
         raise GridError(f"budget {settings.budget} is below one generation ({population} sheets) for {method}")
-    per_generation = population - 1 if method == "ga" else population
-    return population, 1 + max(0, (settings.budget - population) // per_generation)
+    from .methods import generations_for
+
+    return population, generations_for(method, population, settings.budget)
 
 
 def make_settings(targets, methods, budget: int, seeds: int, population: int | None = None,

@@ -8,6 +8,20 @@ from .ga import GA, GAConfig
 from .memetic import Memetic, MemeticConfig
 
 
+def generations_for(name: str, population: int, budget: int) -> int:
+    """Generations that spend at most ``budget`` sheets a trial at ``population`` a generation: the first
+    generation simulates the population, each later one its new sheets (the GA keeps its best: one fewer)."""
+    per_generation = population - 1 if name == "ga" else population
+    return 1 + max(0, (budget - population) // per_generation)
+
+
+def population_for(budget: int) -> int:
+    """The memetic search's sheets a generation for a run of ``budget`` sheets a trial, when none is asked for:
+    a thirtieth of the budget, 16 to 48 (8 under 240 sheets). Short runs gain from more, smaller generations,
+    long ones from the default's 48 (bench/NOTES.md, "A run's generation size")."""
+    return int(min(48, max(8 if budget < 240 else 16, budget // 30)))
+
+
 def make_method(name: str, **settings):
     """An optimizer by name, from the shared settings (fibers_per_face, population, generations, trials, seed)."""
     objectives = tuple(settings.pop("objectives", ()) or ())

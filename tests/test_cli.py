@@ -178,6 +178,21 @@ def test_evolve_budget_is_per_trial_and_the_start_says_how_long(tmp_path):
     assert 10 < evaluations <= 20  # ten per trial, not ten in all
 
 
+def test_a_budget_sizes_the_memetic_generations_and_is_spent_whole(tmp_path):
+    from optim.methods import generations_for, population_for
+
+    # A thirtieth of the budget a generation, 16 to 48 (8 under 240); generations as many as the budget pays for.
+    assert [population_for(b) for b in (24, 100, 240, 480, 960, 2400, 10_000)] == [8, 8, 16, 16, 32, 48, 48]
+    assert generations_for("memetic", 48, 10_000) == 208 and generations_for("ga", 20, 2400) == 126
+    out = tmp_path / "run"
+    proc = run("evolve", "--diameter", "15", "--target", "monkey_saddle", "--trials", "1", "--budget", "40",
+               "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    search = json.loads((out / "config.json").read_text())["search"]
+    assert (search["population"], search["generations"]) == (8, 5)
+    assert json.loads((out / "best.json").read_text())["evaluations"] == 40
+
+
 def test_evolve_refuses_a_budget_below_the_first_generation(tmp_path):
     out = tmp_path / "run"
     for budget in ("-5", "3"):
