@@ -11,7 +11,8 @@ from .memetic import Memetic, MemeticConfig
 def generations_for(name: str, population: int, budget: int) -> int:
     """Generations that spend at most ``budget`` sheets a trial at ``population`` a generation: the first
     generation simulates the population, each later one its new sheets (the GA keeps its best: one fewer)."""
-    per_generation = population - 1 if name == "ga" else population
+    # A population too small to run is the optimizer's config to refuse, with its own message.
+    per_generation = max(1, population - 1 if name == "ga" else population)
     return 1 + max(0, (budget - population) // per_generation)
 
 

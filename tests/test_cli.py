@@ -191,6 +191,9 @@ def test_a_budget_sizes_the_memetic_generations_and_is_spent_whole(tmp_path):
     search = json.loads((out / "config.json").read_text())["search"]
     assert (search["population"], search["generations"]) == (8, 5)
     assert json.loads((out / "best.json").read_text())["evaluations"] == 40
+    # A population the budget cannot size is refused by name, not by a traceback.
+    proc = run("evolve", "--diameter", "15", "--population", "0", "--budget", "40", "--out", str(tmp_path / "bad"))
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr and "population must be" in proc.stderr
 
 
 def test_evolve_refuses_a_budget_below_the_first_generation(tmp_path):
