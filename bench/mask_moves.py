@@ -28,7 +28,7 @@ from memetic_study import reachable  # noqa: E402
 
 import optim.lockstep as lockstep  # noqa: E402
 from optim.masks import THRESHOLDS, line_catalog, load_masks  # noqa: E402
-from optim.memetic import GIVEN, Memetic, MemeticConfig, design_key  # noqa: E402
+from optim.memetic import GIVEN, MOVED, Memetic, MemeticConfig, design_key  # noqa: E402
 from sim import RelaxConfig, SheetSpec  # noqa: E402
 from sim.fibers import fiber_mask  # noqa: E402
 from sim.grid import disc_mask  # noqa: E402
@@ -51,7 +51,7 @@ class MaskMemetic(Memetic):
         fibers, masks = line_catalog(n)
         disc = disc_mask(n).ravel()
         order = np.argsort(state.pool_errors[t], kind="stable")
-        moved = np.flatnonzero(kinds == 0)[::-1]  # the rank-biased moved children are the last drawn
+        moved = np.flatnonzero(kinds == MOVED)[::-1]  # the rank-biased moved children are the last drawn
         seen = {design_key(k, n) for k in kids}
         made = 0
         for _ in range(20 * m):
@@ -96,17 +96,19 @@ def main():
     designer = load_masks(args.masks)
     disc = disc_mask(args.diameter)
     targets = reachable(args.reachable, args.reachable_seed, 5, spec, args.device)
+    masked = [np.where(disc, target, np.nan) for target in targets]
+    decodes = [designer.designs(m, args.decodes, 0) for m in masked]
+    maps = [designer.probabilities(m[None])[0] for m in masked]
     searches = []
     for share in [float(s) for s in args.shares.split(",")]:
         for i, target in enumerate(targets):
-            masked = np.where(disc, target, np.nan)
-            initial = designer.designs(masked, args.decodes, 0)
-            PRIORS[id(initial)] = (designer.probabilities(masked[None])[0], share, args.top)
+            initial = decodes[i].copy()  # an array of its own, by which the search finds its maps and share
+            PRIORS[id(initial)] = (maps[i], share, args.top)
             searches.append({"share": share, "target": i, "budget": args.budget, "top": target,
                              "align": None if args.literal else "plane",
                              "config": MemeticConfig(fibers_per_face=5, trials=1, seed=0, generations=10**6,
                                                      population=args.population), "initial": initial})
-    # One process: the class below is this script's.
+    # In this process: worker processes would build the plain Memetic.
     lockstep.Memetic = lambda config, initial=None: MaskMemetic(config, initial=initial)
     groups = lockstep.start_groups(searches, 1, args.diameter, None)
     t0, timing = time.perf_counter(), {"sim_s": 0.0}

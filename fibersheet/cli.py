@@ -159,15 +159,13 @@ def cmd_evolve(args) -> int:
     preset = QUICK if args.quick else PAPER
     if args.method in ("memetic", "ngopt"):
         preset = {**preset, **BATCHED["quick" if args.quick else "paper"]}
+    pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
     # A budget sets what the preset would guess: the memetic search's generation size, and the generations
     # that spend it (the presets' 50 of 48 would stop a budget of 10,000 at 2,400 sheets).
     if args.budget is not None and args.budget > 0:
-        if args.method == "memetic" and args.population is None:
+        if args.method == "memetic":
             preset = {**preset, "population": population_for(args.budget)}
-        if args.generations is None:
-            population = preset["population"] if args.population is None else args.population
-            preset = {**preset, "generations": generations_for(args.method, population, args.budget)}
-    pick = lambda name: preset[name] if getattr(args, name) is None else getattr(args, name)  # noqa: E731
+        preset = {**preset, "generations": generations_for(args.method, pick("population"), args.budget)}
     spec = sheet_spec(args, preset["diameter"])
     k = fibers_per_face(args, spec.diameter_voxels)
     objectives = [o for o in (args.objectives or "").split(",") if o]
