@@ -177,6 +177,10 @@ def cmd_evolve(args) -> int:
         raise ValueError("--no-swaps applies to --method memetic only")
     if args.shift is not None and args.method != "memetic":
         raise ValueError("--shift applies to --method memetic only")
+    if (args.masks is not None or args.decodes is not None) and args.method != "memetic":
+        raise ValueError("--masks and --decodes apply to --method memetic only")
+    if args.decodes is not None and args.masks is None:
+        raise ValueError("--decodes needs --masks: the mask net whose decodes start the search")
     extra = dict(swap=0.0, polish=0.5) if args.no_swaps else {}
     if args.shift is not None:
         extra["shift"] = args.shift
@@ -184,12 +188,21 @@ def cmd_evolve(args) -> int:
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
                          objectives=objectives, **extra)
     device = _device(args.device)
+    starts = None
+    if args.masks is not None:
+        from optim.inverse import MaskStarts
+
+        population = method.config.population
+        # Measured: 12 of a generation of 48 on the 25-voxel sheet, 8 of 16 on the 15-voxel one (bench/NOTES.md).
+        decodes = min(12, max(1, population // 2)) if args.decodes is None else args.decodes
+        starts = MaskStarts(args.masks, decodes, args.seed)
+        starts.check(spec.diameter_voxels, k, population)
     # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
     budget = None if args.budget is None else args.budget * method.config.trials
     check_budget(method, budget)
     print(run_estimate(method, spec, device, budget))
     summary = evolve(args.out, args.target, method, spec, relax_config(args.max_steps),
-                     device, resume=args.resume, budget=budget)
+                     device, resume=args.resume, budget=budget, starts=starts)
     best = summary["designs"][summary["best_trial"]]
     how = "" if "error_eq1" not in best else \
         f" with the offset and tilt to the target removed (the literal Eq. 1: {best['error_eq1']:.2%})"
@@ -380,6 +393,27 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_masks(args) -> int:
+    from optim.inverse import train_inverse
+    from optim.masks import MaskConfig
+
+    spec, device = sheet_spec(args, 50), _device(args.device)
+    k = fibers_per_face(args, spec.diameter_voxels)
+    if args.sheets < 2:
+        raise ValueError(f"--sheets must be at least 2 (random designs to simulate), got {args.sheets}")
+    batch = args.batch if args.batch is not None else (32 if args.sheets < 10_000 else 128)
+    config = MaskConfig(epochs=args.epochs, batch=batch, time_limit_s=args.time_limit)
+    print(f"{args.sheets:,} random {k} + {k} designs on the {spec.diameter_voxels}-voxel sheet to simulate, "
+          f"{sheets_estimate(args.sheets, spec.diameter_voxels, device)}, then {args.epochs} epochs of the mask net")
+    card = train_inverse(args.out, sheets=args.sheets, fibers_per_face=k, spec=spec, relax=relax_config(30_000),
+                         config=config, seed=args.seed, device=device, resume=args.resume)
+    print(f"{card['demonstrations']['kept']:,} demonstrations kept; {card['epochs']} epochs, validation loss "
+          f"{card['validation_loss']:.4f}" + (" (stopped by --time-limit)" if card["time_limited"] else ""))
+    print(f"mask net in {args.out}/{card['file']} (with {card['file'].replace('.pt', '.card.json')}, tb/); "
+          f"use it with fibersheet evolve --masks {args.out}/{card['file']}")
+    return 0
+
+
 def cmd_design(args) -> int:
     import json
 
@@ -537,6 +571,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="memetic only: the share of the polish given first to moving a face's fibers together "
                         "(default 0; 0.5 helps on the 50-voxel sheet from about 1,000 sheets, and costs at "
                         "quick budgets)")
+    e.add_argument("--masks", type=Path,
+                   help="memetic only: a mask net (masks_seed0.pt from fibersheet masks or train --imitation, for "
+                        "the same sheet and fibers a face) whose decodes of the target start every trial")
+    e.add_argument("--decodes", type=int,
+                   help="with --masks: the decodes in the first generation (default half of it, at most 12)")
     e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "
                                              "a trial past this many (default: no limit)")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")
@@ -681,6 +720,23 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--device", default="cpu", help="where to simulate the design: " + DEVICE_HELP)
     d.add_argument("--out", type=Path, help="write the design JSON here (with --held-out: a folder for the results)")
     d.set_defaults(func=cmd_design)
+
+    mk = sub.add_parser("masks", help="train a mask net on simulated random designs, to start evolve's search "
+                                      "(evolve --masks)")
+    mk.add_argument("--sheets", type=int, default=30_000,
+                    help="random designs to simulate as demonstrations (default 30,000: a few minutes on a GPU; "
+                         "on a CPU a few thousand)")
+    mk.add_argument("--fibers-per-face", type=int, help="fibers on each face of the random designs (default 5)")
+    mk.add_argument("--epochs", type=int, default=30, help="passes over the demonstrations (default 30)")
+    mk.add_argument("--batch", type=int,
+                    help="demonstrations per gradient step (default 32 under 10,000 sheets, 128 from there)")
+    mk.add_argument("--time-limit", type=float, help="seconds of training after which no epoch starts (default none)")
+    mk.add_argument("--seed", type=int, default=0, help="seed of the designs' draw and of the training (default 0)")
+    add_sheet_options(mk, 50)
+    mk.add_argument("--device", default="cpu", help=DEVICE_HELP)
+    mk.add_argument("--out", type=Path, required=True, help="folder for the net, its card and its demonstrations")
+    mk.add_argument("--resume", action="store_true", help="continue an interrupted training in --out")
+    mk.set_defaults(func=cmd_masks, target=None)
 
     ds = sub.add_parser("distill", help="run the default optimizer on training targets of a policy and add its "
                                         "best designs to the policy's library, for design and design --refine")

@@ -125,6 +125,26 @@ def demonstrations(count: int, k: int, spec: SheetSpec, relax: RelaxConfig, devi
     return np.concatenate(tops), np.array(genomes, np.int64).reshape(-1, 2, k, 4)
 
 
+def kept_demonstrations(path: Path, sheets: int, k: int, spec: SheetSpec, relax: RelaxConfig, device: str, seed: int,
+                        min_relief: float = 0.2, progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``demonstrations``, simulated once and kept at ``path`` (an .npz of targets and genomes): a run that
+    finds the file reads it instead."""
+    path = Path(path)
+    if path.exists():
+        with np.load(path) as saved:
+            targets, genomes = saved["targets"], saved["genomes"]
+    else:
+        targets, genomes = demonstrations(sheets, k, spec, relax, device, seed, min_relief, progress)
+        tmp = path.with_name(path.stem + ".partial.npz")
+        # Uncompressed: design loads the library for every target, and inflating it took longer than the lookup.
+        np.savez(tmp, targets=targets, genomes=genomes)
+        os.replace(tmp, path)
+    if not len(targets):
+        raise ValueError(f"none of the {sheets} demonstration designs settled with enough relief; "
+                         "simulate more of them or lower min_relief")
+    return targets, genomes
+
+
 def symmetries(n: int) -> tuple[np.ndarray, list]:
     """(src (8, n * n), maps): for each symmetry of the grid, the flat index each cell's value comes from
     (image = field[src]), and the map (i, j) -> (i', j') it applies to endpoints."""

@@ -264,15 +264,7 @@ class Memetic:
         self._pool = None
         self.initial = None
         if initial is not None:
-            initial = np.asarray(initial, dtype=np.int64)
-            if initial.ndim == 3:
-                initial = initial[None]
-            k = config.fibers_per_face
-            if initial.ndim != 4 or initial.shape[1:] != (2, k, 4):
-                raise ValueError(f"initial designs must have shape (j, 2, {k}, 4), got {initial.shape}")
-            if len(initial) > config.population:
-                raise ValueError(f"{len(initial)} initial designs do not fit a generation of {config.population}")
-            self.initial = initial
+            self.set_initial(initial)
         self.known = None
         if known is not None:
             genomes, tops = np.asarray(known[0], dtype=np.int64), np.asarray(known[1], dtype=np.float64)
@@ -281,6 +273,19 @@ class Memetic:
                 raise ValueError(f"known designs must be (j, 2, {k}, 4) with tops (j, n, n), got {genomes.shape} "
                                  f"and {tops.shape}")
             self.known = (genomes, tops)
+
+    def set_initial(self, initial: np.ndarray) -> None:
+        """The designs (j, 2, k, 4) every trial's first generation simulates first (as ``initial`` above); set
+        before the first step, for starts that depend on the target (``evolve --masks``)."""
+        initial = np.asarray(initial, dtype=np.int64)
+        if initial.ndim == 3:
+            initial = initial[None]
+        k = self.config.fibers_per_face
+        if initial.ndim != 4 or initial.shape[1:] != (2, k, 4):
+            raise ValueError(f"initial designs must have shape (j, 2, {k}, 4), got {initial.shape}")
+        if len(initial) > self.config.population:
+            raise ValueError(f"{len(initial)} initial designs do not fit a generation of {self.config.population}")
+        self.initial = initial
 
     @property
     def new_per_generation(self) -> int:

@@ -385,23 +385,10 @@ def _demonstrations(out: Path, seed: int, k: int, spec: SheetSpec, relax: RelaxC
                     progress: bool) -> tuple[np.ndarray, np.ndarray]:
     """The seed's demonstrations (``optim.imitation.demonstrations``), simulated once and kept in
     demos_seed{s}.npz."""
-    from .imitation import demonstrations
+    from .imitation import kept_demonstrations
 
-    demos = out / f"demos_seed{seed}.npz"
-    if demos.exists():
-        with np.load(demos) as saved:
-            targets, genomes = saved["targets"], saved["genomes"]
-    else:
-        targets, genomes = demonstrations(imitation.sheets, k, spec, relax, device, seed, imitation.min_relief,
-                                          progress)
-        tmp = demos.with_name(demos.stem + ".partial.npz")
-        # Uncompressed: design loads the library for every target, and inflating it took longer than the lookup.
-        np.savez(tmp, targets=targets, genomes=genomes)
-        os.replace(tmp, demos)
-    if not len(targets):
-        raise ValueError(f"none of the {imitation.sheets} demonstration designs settled with enough relief; "
-                         "simulate more of them or lower min_relief")
-    return targets, genomes
+    return kept_demonstrations(out / f"demos_seed{seed}.npz", imitation.sheets, k, spec, relax, device, seed,
+                               imitation.min_relief, progress)
 
 
 def _imitate(out: Path, seed: int, model, venv, k: int, config: RLConfig, spec: SheetSpec, relax: RelaxConfig,

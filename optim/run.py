@@ -179,11 +179,14 @@ def check_budget(method, budget: int | None):
 
 def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
            device: str = "cpu", resume: bool = False, progress: bool = True, budget: int | None = None,
-           label: str | None = None) -> dict:
+           label: str | None = None, starts=None) -> dict:
     """Run (or resume) an optimizer (GA, CMAES, AFPO: anything with start/step/best); returns best.json's summary.
 
     budget: stop before a generation would take the simulated sheets past this many.
     label: what the progress bar says is running (default: the method's name).
+    starts: designs for the first generation made from the target (``optim.inverse.MaskStarts``: called with
+    the target's heights, it gives designs (j, 2, k, 4); its ``to_dict`` is kept in config.json), for a
+    method with ``set_initial`` (the memetic search).
     """
     ga = method.config
     from tqdm import tqdm
@@ -196,12 +199,14 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
     settings = {"method": method.name, "target": str(target), "sheet": spec.to_dict(), "search": ga.to_dict(),
                 "relax": relax.to_dict(), "budget": budget, "scoring": scoring(align), "device": device,
                 "version": package_version()}
+    if starts is not None:
+        settings["starts"] = starts.to_dict()
     if resume:
         if not checkpoint.exists():
             raise RunError(f"{out}: nothing to resume (no checkpoint.pkl); start without --resume")
         saved = read_config(out)
-        diff = [k for k in ("method", "target", "sheet", "search", "relax", "budget", "scoring")
-                if saved.get(k) != settings[k]]
+        diff = [k for k in ("method", "target", "sheet", "search", "relax", "budget", "scoring", "starts")
+                if saved.get(k) != settings.get(k)]
         if diff:
             hint = ("; this version scores a user's target with the offset and tilt between sheet and target "
                     "removed, so a run begun before it cannot go on: start a new one") if "scoring" in diff else ""
@@ -214,6 +219,8 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
 
     target_map = load_target(target, spec, relax, device)  # validated before anything is written
     evaluator = Evaluator(target_map, spec, relax, device, align=align)
+    if starts is not None:
+        method.set_initial(starts(target_map))
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         write_json(out / "config.json", settings)

@@ -2,6 +2,8 @@
 design from its fiber maps, a net that learns demonstrated designs, exact resume, and clear errors.
 15-voxel sheets."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -78,13 +80,21 @@ def demos():
     return result.top.astype(np.float32), genomes
 
 
-def test_the_net_learns_the_demonstrated_designs_from_their_shapes(demos):
+@pytest.fixture(scope="module")
+def learned(demos, tmp_path_factory):
+    """A net trained on the two demonstrations until it knows them, and the file it was kept in."""
     tops, genomes = demos
     # At 3e-3 Adam's loss spiked in the last epochs on one CPU (0.11 at the end after 0.00 at epoch 600);
     # at 2e-3 seeds 0-3 all end under 2 % of the first epoch's loss there.
     config = MaskConfig(epochs=800, batch=2, width=32, validation=0.0, learning_rate=2e-3)
+    path = tmp_path_factory.mktemp("learned") / "masks_seed0.pt"
     with one_torch_thread():  # tiny convolutions: a second thread only costs
-        designer = train_masks(tops, genomes, config, seed=0, progress=False)
+        return train_masks(tops, genomes, config, seed=0, checkpoint=path, progress=False), path
+
+
+def test_the_net_learns_the_demonstrated_designs_from_their_shapes(demos, learned):
+    tops, genomes = demos
+    designer = learned[0]
     losses = [row["train_loss"] for row in designer.info["epochs"]]
     assert losses[-1] < 0.05 * losses[0]
     # It decodes each shape into the design that made it.
@@ -135,3 +145,66 @@ def test_bad_mask_settings_and_targets_are_a_clear_error(demos):
         designer.designs(np.zeros((25, 25)), 2, seed=0)
     with pytest.raises(ValueError, match="at least 2 demonstrations"):
         train_masks(tops[:1], genomes[:1], MaskConfig(epochs=1), seed=0, progress=False)
+
+
+def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tmp_path):
+    from fibersheet.cli import main
+
+    tops, genomes = demos
+    target = tmp_path / "target.npy"
+    np.save(target, tops[1])
+    out = tmp_path / "run"
+    base = ["evolve", "--diameter", "15", "--fibers-per-face", "2", "--target", str(target), "--trials", "1"]
+    # The net knows the design that made this shape, so its first decode is that design: the first
+    # generation (8 sheets, 4 of them decodes) makes the target's own shape and the run stops there.
+    assert main([*base, "--masks", str(learned[1]), "--budget", "64", "--out", str(out)]) == 0
+    assert json.loads((out / "status.json").read_text())["stopped"] == "exact"
+    best = json.loads((out / "best.json").read_text())
+    assert best["best_error"] < 1e-6 and best["evaluations"] == 8
+    starts = json.loads((out / "config.json").read_text())["starts"]
+    assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0}
+    # Without the net the same 8 sheets do not find it.
+    assert main([*base, "--budget", "8", "--out", str(tmp_path / "plain")]) == 0
+    assert json.loads((tmp_path / "plain" / "best.json").read_text())["best_error"] > 0.01
+    # A resume must name the same net and decodes.
+    assert main([*base, "--masks", str(learned[1]), "--decodes", "2", "--budget", "64", "--out", str(out),
+                 "--resume"]) == 2
+
+
+def test_evolve_masks_bad_input_is_a_clear_error(learned, tmp_path, capsys):
+    from fibersheet.cli import main
+
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a net")
+    base = ["evolve", "--diameter", "15", "--fibers-per-face", "2", "--out", str(tmp_path / "r")]
+    for args, message in ((["--masks", str(tmp_path / "none.pt")], "no such file"),
+                          (["--masks", str(junk)], "not a mask net written by fibersheet masks"),
+                          (["--masks", str(learned[1]), "--fibers-per-face", "3"], "places 2 fibers a face, not 3"),
+                          (["--masks", str(learned[1]), "--diameter", "25"], "for the 15-voxel sheet, not 25"),
+                          (["--masks", str(learned[1]), "--decodes", "0"], "--decodes must be 1 to the population"),
+                          (["--masks", str(learned[1]), "--population", "8", "--decodes", "9"],
+                           "--decodes must be 1 to the population (8)"),
+                          (["--decodes", "3"], "--decodes needs --masks"),
+                          (["--masks", str(learned[1]), "--method", "ga"], "apply to --method memetic only")):
+        assert main([*base, *args]) == 2, args
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (args, err)
+    assert not (tmp_path / "r").exists()
+
+
+def test_masks_command_trains_a_net_and_resumes_from_its_demonstrations(tmp_path, capsys):
+    from fibersheet.cli import main
+
+    out = tmp_path / "masks"
+    base = ["masks", "--diameter", "15", "--fibers-per-face", "2", "--sheets", "24", "--out", str(out)]
+    assert main([*base, "--epochs", "1"]) == 0
+    card = json.loads((out / "masks_seed0.card.json").read_text())
+    assert card["epochs"] == 1 and card["fibers_per_face"] == 2 and card["sheet"]["diameter_voxels"] == 15
+    assert 2 <= card["demonstrations"]["kept"] <= 24 and (out / "tb").is_dir()
+    demos_written = (out / "demos_seed0.npz").stat().st_mtime_ns
+    assert main([*base, "--epochs", "1"]) == 2 and "pass --resume" in capsys.readouterr().err
+    assert main([*base, "--epochs", "2", "--resume"]) == 0  # more epochs train on; the demonstrations are kept
+    assert json.loads((out / "masks_seed0.card.json").read_text())["epochs"] == 2
+    assert (out / "demos_seed0.npz").stat().st_mtime_ns == demos_written
+    assert load_masks(out / "masks_seed0.pt").k == 2
+    assert main([*base, "--sheets", "30", "--resume"]) == 2 and "different settings (sheets)" in capsys.readouterr().err

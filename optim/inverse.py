@@ -1,0 +1,139 @@
+"""The mask net on its own: trained on simulated random designs, it starts a search (``evolve --masks``).
+
+``train --imitation`` trains a mask net beside a policy. A search needs only the net: it reads the target
+and proposes designs (``optim.masks``), and its decodes join the first generation, where the search's own
+fresh designs would otherwise start from nothing. On reachable targets (the shapes of random designs, the
+net's training distribution) that start halves the search's error at 2,400 sheets (bench/NOTES.md, "The
+mask net starting the search").
+
+A run folder (``fibersheet masks --out DIR``) holds:
+    demos_seed{s}.npz          the simulated demonstrations (simulated once; a resumed run reads them)
+    masks_seed{s}.pt           the net, its optimizer and random stream after every epoch: the checkpoint and
+                               the file ``evolve --masks`` reads
+    masks_seed{s}.card.json    the sheet, the fibers a face, the demonstrations and the losses
+    tb/                        the losses by epoch
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim import RelaxConfig, SheetSpec
+from sim.grid import disc_mask
+
+from .masks import MaskConfig, MaskDesigner, load_masks
+from .run import RunError, write_json
+
+
+def train_inverse(out: Path, *, sheets: int, fibers_per_face: int, spec: SheetSpec, relax: RelaxConfig,
+                  config: MaskConfig, seed: int = 0, device: str = "cpu", resume: bool = False,
+                  progress: bool = True) -> dict:
+    """Simulate ``sheets`` random designs (those that settle with relief are kept) and train the mask net on
+    them; returns the model card. A killed run resumes (``resume``) from the demonstrations and the last
+    epoch, and ends as the uninterrupted run does."""
+    from sim.devices import usable_cores
+
+    from .imitation import kept_demonstrations
+    from .masks import train_masks
+    from .tb import ScalarWriter
+
+    th = need_torch("fibersheet masks")
+    if not isinstance(sheets, int) or sheets < 2:
+        raise ValueError(f"the mask net needs at least 2 demonstration sheets, got {sheets!r}")
+    out = Path(out)
+    net, card_path = out / f"masks_seed{seed}.pt", out / f"masks_seed{seed}.card.json"
+    settings = {"sheet": spec.to_dict(), "fibers_per_face": fibers_per_face, "sheets": sheets, "seed": seed,
+                "relax": relax.to_dict(), "masks": config.to_dict()}
+    config_path = out / "config.json"
+    if resume:
+        if not config_path.exists():
+            raise RunError(f"{out}: nothing to resume (no config.json); start without --resume")
+        saved = json.loads(config_path.read_text())
+        free = ("epochs", "time_limit_s")  # more epochs or more time train on; anything else must be as it was
+        strip = lambda s: {**s, "masks": {k: v for k, v in s["masks"].items() if k not in free}}  # noqa: E731
+        if strip(saved) != strip(settings):
+            diff = [key for key in settings if strip(saved).get(key) != strip(settings)[key]]
+            raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started "
+                           "with")
+    elif out.exists() and any(out.iterdir()):
+        raise RunError(f"{out} already holds files; pass --resume to continue its training or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(config_path, settings)
+    t0 = time.perf_counter()
+    tops, genomes = kept_demonstrations(out / f"demos_seed{seed}.npz", sheets, fibers_per_face, spec, relax, device,
+                                        seed, progress=progress)
+    t1 = time.perf_counter()
+    writer = ScalarWriter(out / "tb")
+    threads = th.get_num_threads()
+    th.set_num_threads(usable_cores())  # nothing is simulated while it trains
+    try:
+        designer = train_masks(tops, genomes, config, seed=seed, device=device, checkpoint=net, writer=writer,
+                               progress=progress)
+    finally:
+        th.set_num_threads(threads)
+        writer.close()
+    epochs = designer.info["epochs"]
+    card = {"file": net.name, "sheet": spec.to_dict(), "fibers_per_face": fibers_per_face,
+            "demonstrations": {"simulated": sheets, "kept": len(tops), "seed": seed,
+                               "distribution": "random designs (envs.targets.random_designs)"},
+            "masks": config.to_dict(), "epochs": len(epochs), "time_limited": designer.info["time_limited"],
+            "train_loss": epochs[-1]["train_loss"] if epochs else None,
+            "validation_loss": epochs[-1]["validation_loss"] if epochs else None,
+            "demonstrations_s": t1 - t0, "train_s": time.perf_counter() - t1}
+    write_json(card_path, card)
+    return card
+
+
+def need_torch(what: str):
+    """torch, or a ValueError that says how to install it (the mask net is a torch network)."""
+    try:
+        import torch
+    except ImportError:
+        raise ValueError(f'{what} needs torch: pip install -e ".[rl]"') from None
+    return torch
+
+
+def read_masks(path: Path) -> MaskDesigner:
+    """The mask net at ``path``, or a ValueError that names what is wrong with the file."""
+    need_torch("--masks")
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"--masks {path}: no such file (fibersheet masks or train --imitation writes "
+                         "masks_seed0.pt)")
+    try:
+        return load_masks(path)
+    except Exception as exc:  # torch.load raises whatever the bytes provoke: name the file, not the unpickler
+        raise ValueError(f"--masks {path}: not a mask net written by fibersheet masks or train --imitation "
+                         f"({type(exc).__name__})") from None
+
+
+@dataclass(frozen=True)
+class MaskStarts:
+    """The mask net's ``count`` decodes of the target (``MaskDesigner.designs``, seeded) as the first designs of
+    every trial of a search. Called with the target (n, n) metres, NaN or anything off the disc."""
+
+    path: Path
+    count: int
+    seed: int
+
+    def check(self, n: int, k: int, population: int) -> None:
+        designer = read_masks(self.path)
+        if designer.n != n:
+            raise ValueError(f"--masks {self.path} is a mask net for the {designer.n}-voxel sheet, not {n}")
+        if designer.k != k:
+            raise ValueError(f"--masks {self.path} places {designer.k} fibers a face, not {k}")
+        if not isinstance(self.count, int) or not 1 <= self.count <= population:
+            raise ValueError(f"--decodes must be 1 to the population ({population}), got {self.count!r}")
+
+    def __call__(self, target: np.ndarray) -> np.ndarray:
+        target = np.asarray(target, np.float64)
+        disc = disc_mask(target.shape[-1])
+        return read_masks(self.path).designs(np.where(disc, target, np.nan), self.count, self.seed)
+
+    def to_dict(self) -> dict:
+        return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed}
