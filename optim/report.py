@@ -104,7 +104,7 @@ def read_run(run: Path) -> dict:
             "errors": [d["error"] for d in designs], "errors_eq1": [d.get("error_eq1") for d in designs],
             "evaluations": best["evaluations"], "generations_run": best.get("generations"),
             "device": config.get("device", "cpu"),
-            "align": config["scoring"].get("align"), "stopped": _stopped(run)}
+            "align": config["scoring"].get("align"), "stopped": _stopped(run), "starts": config.get("starts")}
 
 
 def _stopped(run: Path) -> str | None:
@@ -157,6 +157,9 @@ def protocol_gaps(info: dict) -> list[str]:
     for key, label in (("population", "population"), ("generations", "generations"), ("trials", "trials")):
         if key in s and s[key] != PROTOCOL[key]:
             gaps.append(f"{label} {s[key]} (paper: {PROTOCOL[key]})")
+    if info.get("starts"):
+        gaps.append(f"a first generation started from {info['starts']['decodes']} decodes of the mask net "
+                    f"{info['starts']['masks']} (paper: random designs)")
     if n != PROTOCOL["diameter_voxels"]:
         gaps.append(f"{n}-voxel sheet (paper: 50)")
     if info["spec"] != SheetSpec(diameter_voxels=n):
@@ -191,6 +194,8 @@ def report(run_dirs, seed: int = 0) -> str:
             why = "; stopped at an exact match of the target" if info.get("stopped") == "exact" else ""
             planned = f" (of {s['generations']} planned{why})" if ran != s["generations"] else ""
             how = f"population {s['population']}, {ran} generation{'' if ran == 1 else 's'}{planned}"
+            if info.get("starts"):
+                how += f", started from {info['starts']['decodes']} decodes of a mask net"
         else:
             how = f"{s['method']} policies, {s.get('budget')} simulated sheets per seed"
         lines += [f"## {target} ({run})", "",

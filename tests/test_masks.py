@@ -163,6 +163,18 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     assert best["best_error"] < 1e-6 and best["evaluations"] == 8
     starts = json.loads((out / "config.json").read_text())["starts"]
     assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0}
+    # The report says how the run started.
+    report = tmp_path / "report.md"
+    assert main(["report", str(out), "--out", str(report)]) == 0
+    assert "population 8, 1 generation (of 8 planned; stopped at an exact match of the target), started from 4 " \
+           "decodes of a mask net" in report.read_text()
+    from optim.report import protocol_gaps
+
+    paper_run = {"search": {"method": "memetic", "population": 48, "generations": 50, "trials": 3,
+                            "fibers_per_face": 5}, "spec": SheetSpec(), "target": "saddle",
+                 "starts": {"decodes": 12, "masks": "m.pt"}}
+    assert "a first generation started from 12 decodes of the mask net m.pt (paper: random designs)" in \
+        protocol_gaps(paper_run)
     # Without the net the same 8 sheets do not find it.
     assert main([*base, "--budget", "8", "--out", str(tmp_path / "plain")]) == 0
     assert json.loads((tmp_path / "plain" / "best.json").read_text())["best_error"] > 0.01
