@@ -53,11 +53,9 @@ def train_inverse(out: Path, *, sheets: int, fibers_per_face: int, spec: SheetSp
     if resume:
         if not config_path.exists():
             raise RunError(f"{out}: nothing to resume (no config.json); start without --resume")
-        saved = json.loads(config_path.read_text())
-        free = ("epochs", "time_limit_s")  # more epochs or more time train on; anything else must be as it was
-        strip = lambda s: {**s, "masks": {k: v for k, v in s["masks"].items() if k not in free}}  # noqa: E731
-        if strip(saved) != strip(settings):
-            diff = [key for key in settings if strip(saved).get(key) != strip(settings)[key]]
+        saved, now = _fixed(json.loads(config_path.read_text())), _fixed(settings)
+        diff = [key for key in now if saved.get(key) != now[key]]
+        if diff:
             raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started "
                            "with")
     elif out.exists() and any(out.iterdir()):
@@ -87,6 +85,12 @@ def train_inverse(out: Path, *, sheets: int, fibers_per_face: int, spec: SheetSp
             "demonstrations_s": t1 - t0, "train_s": time.perf_counter() - t1}
     write_json(card_path, card)
     return card
+
+
+def _fixed(settings: dict) -> dict:
+    """The settings a resume must keep: all but the net's epochs and time limit, which may grow."""
+    masks = {k: v for k, v in settings.get("masks", {}).items() if k not in ("epochs", "time_limit_s")}
+    return {**settings, "masks": masks}
 
 
 def need_torch(what: str):
