@@ -26,11 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
+from optim.inverse import MaskStarts  # noqa: E402
 from optim.lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
-from optim.masks import load_masks  # noqa: E402
 from optim.memetic import MemeticConfig  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
-from sim.grid import disc_mask  # noqa: E402
 from sim.targets import load_target  # noqa: E402
 
 
@@ -83,12 +82,7 @@ def main():
         # One name with several fiber counts (monkey_saddle:7,monkey_saddle:10) gets the count in its label.
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
-    designer = None
-    if args.masks is not None:
-        designer = load_masks(args.masks)
-        if designer.n != args.diameter:
-            raise SystemExit(f"error: {args.masks} is a mask net for the {designer.n}-voxel sheet, not {args.diameter}")
-    disc = disc_mask(args.diameter)
+    starts = None if args.masks is None else MaskStarts(args.masks, args.decodes, 0)
     for vname, fields in variants.items():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
@@ -99,9 +93,13 @@ def main():
             if not label.startswith(only) or seed >= seeds:
                 continue
             config = MemeticConfig(fibers_per_face=k, trials=1, seed=offset + seed, generations=10**6, **fields)
-            if designer is not None and designer.k != int(k):
-                raise SystemExit(f"error: {args.masks} places {designer.k} fibers a face; {label} has {k}")
-            initial = None if designer is None else designer.designs(np.where(disc, target, np.nan), args.decodes, 0)
+            initial = None
+            if starts is not None:
+                try:
+                    starts.check(args.diameter, int(k), config.population)
+                except ValueError as exc:
+                    raise SystemExit(f"error: {label}: {exc}") from None
+                initial = starts(target)
             searches.append({"variant": vname, "target": label, "seed": offset + seed, "config": config,
                              "budget": budget, "top": target, "align": None if align else "plane", "initial": initial})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]

@@ -399,8 +399,6 @@ def cmd_masks(args) -> int:
 
     spec, device = sheet_spec(args, 50), _device(args.device)
     k = fibers_per_face(args, spec.diameter_voxels)
-    if args.sheets < 2:
-        raise ValueError(f"--sheets must be at least 2 (random designs to simulate), got {args.sheets}")
     batch = args.batch if args.batch is not None else (32 if args.sheets < 10_000 else 128)
     config = MaskConfig(epochs=args.epochs, batch=batch, time_limit_s=args.time_limit)
     print(f"{args.sheets:,} random {k} + {k} designs on the {spec.diameter_voxels}-voxel sheet to simulate, "

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -125,8 +126,12 @@ class MaskStarts:
     count: int
     seed: int
 
+    @cached_property
+    def designer(self) -> MaskDesigner:
+        return read_masks(self.path)  # read once, however many targets it starts
+
     def check(self, n: int, k: int, population: int) -> None:
-        designer = read_masks(self.path)
+        designer = self.designer
         if designer.n != n:
             raise ValueError(f"--masks {self.path} is a mask net for the {designer.n}-voxel sheet, not {n}")
         if designer.k != k:
@@ -137,7 +142,7 @@ class MaskStarts:
     def __call__(self, target: np.ndarray) -> np.ndarray:
         target = np.asarray(target, np.float64)
         disc = disc_mask(target.shape[-1])
-        return read_masks(self.path).designs(np.where(disc, target, np.nan), self.count, self.seed)
+        return self.designer.designs(np.where(disc, target, np.nan), self.count, self.seed)
 
     def to_dict(self) -> dict:
         return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed}

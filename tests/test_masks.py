@@ -14,6 +14,7 @@ from optim.masks import Features, MaskConfig, decode, fields, line_catalog, load
 from optim.memetic import design_key
 from optim.moves import inert_fiber
 from optim.policy import one_torch_thread
+from optim.report import protocol_gaps
 from sim import SheetSpec, simulate
 from sim.fibers import fiber_mask
 from sim.grid import disc_mask
@@ -168,8 +169,6 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     assert main(["report", str(out), "--out", str(report)]) == 0
     assert "population 8, 1 generation (of 8 planned; stopped at an exact match of the target), started from 4 " \
            "decodes of a mask net" in report.read_text()
-    from optim.report import protocol_gaps
-
     paper_run = {"search": {"method": "memetic", "population": 48, "generations": 50, "trials": 3,
                             "fibers_per_face": 5}, "spec": SheetSpec(), "target": "saddle",
                  "starts": {"decodes": 12, "masks": "m.pt"}}
