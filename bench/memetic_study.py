@@ -64,8 +64,9 @@ def main():
     ap.add_argument("--run-length", type=float, default=None,
                     help="bonds: the features' run length for every search (surrogate.RUN_LENGTH; 0: unweighted)")
     ap.add_argument("--masks", type=Path, help="a mask net (masks_seed{s}.pt, from train --imitation) whose decodes "
-                                             "start every search, --decodes of them in its first generation")
-    ap.add_argument("--decodes", type=int, default=8)
+                                             "start the searches, --decodes of them in each first generation")
+    ap.add_argument("--decodes", type=int, default=8,
+                    help="the mask net's decodes a search starts from (a variant's own: \"decodes\"; 0: none)")
     ap.add_argument("--workers", type=int, default=-1,
                     help="processes for the searches' own work (default: the cores less two; 0 or 1: in-process)")
     args = ap.parse_args()
@@ -82,13 +83,17 @@ def main():
         # One name with several fiber counts (monkey_saddle:7,monkey_saddle:10) gets the count in its label.
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
-    starts = None if args.masks is None else MaskStarts(args.masks, args.decodes, 0)
+    nets = {}  # decodes -> MaskStarts, so that the net is read once
     for vname, fields in variants.items():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
         seeds = fields.pop("seeds", args.named_seeds)  # on fewer seeds of the named targets,
         budget = fields.pop("budget", args.budget)  # and with a budget of its own;
         offset = fields.pop("seed", 0)  # its seeds start here (the search's spread over seeds, same targets)
+        decodes = fields.pop("decodes", args.decodes if args.masks else 0)  # and its own mask start (0: none)
+        if decodes and args.masks is None:
+            raise SystemExit(f"error: variant {vname} asks for {decodes} decodes without --masks")
+        starts = nets.setdefault(decodes, MaskStarts(args.masks, decodes, 0)) if decodes else None
         for label, target, k, align, seed in targets:
             if not label.startswith(only) or seed >= seeds:
                 continue
@@ -101,7 +106,8 @@ def main():
                     raise SystemExit(f"error: {label}: {exc}") from None
                 initial = starts(target)
             searches.append({"variant": vname, "target": label, "seed": offset + seed, "config": config,
-                             "budget": budget, "top": target, "align": None if align else "plane", "initial": initial})
+                             "decodes": decodes, "budget": budget, "top": target,
+                             "align": None if align else "plane", "initial": initial})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
     groups = start_groups(searches, worker_count(args.workers, len(searches)), spec.diameter_voxels, args.run_length)
     t0 = time.perf_counter()
@@ -139,7 +145,8 @@ def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[d
         spent = evaluations + s["config"].population > s["budget"]
         at = {str(b): min([r["best_error"] for r in history if r["evaluations"] <= b], default=None)
               if spent or evaluations >= b else None for b in checkpoints}
-        rows.append({"variant": s["variant"], "target": s["target"], "seed": s["seed"], "error_at": at,
+        rows.append({"variant": s["variant"], "target": s["target"], "seed": s["seed"], "decodes": s["decodes"],
+                     "error_at": at,
                      "best_error": best, "evaluations": evaluations, "best_genome": genome,
                      "curve": [[r["evaluations"], r["best_error"]] for r in history]})
     args.out.mkdir(parents=True, exist_ok=True)
