@@ -190,11 +190,10 @@ def cmd_evolve(args) -> int:
     device = _device(args.device)
     starts = None
     if args.masks is not None:
-        from optim.inverse import MaskStarts
+        from optim.inverse import MaskStarts, default_decodes
 
         population = method.config.population
-        # Measured: 12 of a generation of 48 on the 25-voxel sheet, 8 of 16 on the 15-voxel one (bench/NOTES.md).
-        decodes = min(12, max(1, population // 2)) if args.decodes is None else args.decodes
+        decodes = default_decodes(population) if args.decodes is None else args.decodes
         starts = MaskStarts(args.masks, decodes, args.seed)
         starts.check(spec.diameter_voxels, k, population)
     # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
@@ -525,7 +524,8 @@ def cmd_compare(args) -> int:
         device = args.device
     try:
         result = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
-                         sheet_spec(args, 15 if args.quick else 50), RelaxConfig(), device, ray=ray)
+                         sheet_spec(args, 15 if args.quick else 50), RelaxConfig(), device, ray=ray,
+                         masks=args.masks, decodes=args.decodes)
     except KeyboardInterrupt:
         print(f"interrupted: the finished cells and the others' checkpoints are kept in {args.out}/; rerun the "
               "same command to continue", file=sys.stderr)
@@ -762,6 +762,12 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--methods", default="memetic,ga,cmaes,afpo,ppo",
                     help="comma-separated optimizers, each run on every target (default %(default)s)")
     cp.add_argument("--budget", type=int, help="simulated sheets per seed (default 2400, --quick 40)")
+    cp.add_argument("--masks", type=Path,
+                    help="the mask net (masks_seed0.pt from fibersheet masks) whose decodes start method "
+                         "memetic-masks, the memetic search from a learned start")
+    cp.add_argument("--decodes", type=int,
+                    help="with --masks: memetic-masks' decodes in its first generation (default half of it, at "
+                         "most 12)")
     cp.add_argument("--seeds", type=int, help="seeds per method (default 3, --quick 2)")
     add_sheet_options(cp, "50, --quick 15")
     cp.add_argument("--device", default="cpu", help=DEVICE_HELP)

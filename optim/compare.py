@@ -84,13 +84,16 @@ class Reporter:
 
 
 def compare(out: Path, targets, methods, budget: int, seeds: int, population: int | None = None, spec=SheetSpec(),
-            relax=RelaxConfig(), device="cpu", progress=True, ray=None) -> Comparison:
+            relax=RelaxConfig(), device="cpu", progress=True, ray=None, masks=None,
+            decodes: int | None = None) -> Comparison:
     """Run (or continue) the comparison in ``out``; ``ray``: None to run the cells here one after another,
     or an ``optim.cluster.RayOptions`` to run a cell per seed as Ray tasks (on a rerun, the cells are
-    those the folder was started with)."""
+    those the folder was started with); ``masks``, ``decodes``: the mask net that starts method
+    memetic-masks, and how many of its decodes."""
     started = time.perf_counter()
     out = Path(out).resolve()
-    asked = make_settings(targets, methods, budget, seeds, population, spec, relax, per_seed=ray is not None)
+    asked = make_settings(targets, methods, budget, seeds, population, spec, relax, per_seed=ray is not None,
+                          masks=masks, decodes=decodes)
     if ray is None:
         session = nullcontext()
     else:

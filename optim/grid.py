@@ -33,10 +33,12 @@ from sim.targets import NAMES, load_target
 
 from .run import CELL_FILE, write_json
 
-METHODS = ("memetic", "ga", "cmaes", "afpo", "ppo", "ngopt")
+METHODS = ("memetic", "ga", "cmaes", "afpo", "ppo", "ngopt", "memetic-masks")
 # Sheets per generation: the paper's 20 for its GA and the methods compared with it; the batched methods
 # take larger generations, which cost a GPU about as much time as one sheet.
-POPULATION = {"ga": 20, "cmaes": 20, "afpo": 20, "memetic": 48, "ngopt": 48}
+POPULATION = {"ga": 20, "cmaes": 20, "afpo": 20, "memetic": 48, "ngopt": 48, "memetic-masks": 48}
+# "memetic-masks": the memetic search whose first generation starts from a mask net's decodes (--masks).
+SEARCH = {"memetic-masks": "memetic"}
 
 
 class GridError(ValueError):
@@ -50,6 +52,8 @@ class GridSettings:
     targets: names ("saddle", "monkey_saddle") or absolute paths of .npy height maps (n x n, metres).
     budget: simulated sheets per seed. population: None for each method's own (POPULATION), else the GA's
     population, the others' scaled alike. per_seed: a cell per seed, else one per target and method.
+    masks: the absolute path of the mask net whose first ``decodes`` start method memetic-masks (None: its
+    default share, ``optim.inverse.default_decodes``).
     """
 
     targets: tuple[str, ...]
@@ -60,11 +64,14 @@ class GridSettings:
     spec: SheetSpec = SheetSpec()
     relax: RelaxConfig = RelaxConfig()
     per_seed: bool = False
+    masks: str | None = None
+    decodes: int | None = None
 
     def to_dict(self) -> dict:
         return {"targets": list(self.targets), "methods": list(self.methods), "budget": self.budget,
                 "seeds": self.seeds, "population": self.population, "sheet": self.spec.to_dict(),
-                "relax": self.relax.to_dict(), "per_seed": self.per_seed}
+                "relax": self.relax.to_dict(), "per_seed": self.per_seed, "masks": self.masks,
+                "decodes": self.decodes}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,6 +90,22 @@ class Cell:
         if self.seeds == 1:
             return f"{self.name} {self.method} seed {self.first_seed}"
         return f"{self.name} {self.method} ({self.seeds} seeds)"
+
+
+def fibers_for(target: str) -> int:
+    """Fibers a face: the paper's 7 for its monkey saddle, 5 for every other target."""
+    return 7 if target == "monkey_saddle" else 5
+
+
+def mask_starts(settings: GridSettings, k: int, population: int):
+    """The ``MaskStarts`` of method memetic-masks for a target of ``k`` fibers a face, checked against the
+    sheet, ``k`` and the population; the same decodes (seed 0) for every seed, in either layout."""
+    from .inverse import MaskStarts, default_decodes
+
+    decodes = default_decodes(population) if settings.decodes is None else settings.decodes
+    starts = MaskStarts(Path(settings.masks), decodes, 0)
+    starts.check(settings.spec.diameter_voxels, k, population)
+    return starts
 
 
 def target_name(target: str) -> str:
@@ -117,10 +140,17 @@ def search_size(method: str, settings: GridSettings) -> tuple[int, int]:
 
 def make_settings(targets, methods, budget: int, seeds: int, population: int | None = None,
                   spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
-                  per_seed: bool = False) -> GridSettings:
+                  per_seed: bool = False, masks=None, decodes: int | None = None) -> GridSettings:
     """The grid's settings, checked before any cell runs, so that a mistake every cell would make stops
-    the comparison at once: unknown methods or targets, a budget below a generation, a missing extra."""
+    the comparison at once: unknown methods or targets, a budget below a generation, a missing extra, a
+    mask net that does not fit the sheet or a target's fiber count."""
     methods = check_methods(methods)
+    if "memetic-masks" in methods and masks is None:
+        raise GridError("method memetic-masks needs --masks FILE: a mask net (masks_seed0.pt from fibersheet masks)")
+    if masks is not None and "memetic-masks" not in methods:
+        raise GridError("--masks starts method memetic-masks only: add memetic-masks to --methods")
+    if decodes is not None and masks is None:
+        raise GridError("--decodes needs --masks: the mask net whose decodes start memetic-masks")
     if not isinstance(seeds, int) or seeds < 1:
         raise GridError(f"seeds must be a positive integer, got {seeds!r}")
     if not isinstance(budget, int) or budget < 1:
@@ -141,7 +171,8 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
     if twice:
         raise GridError(f"targets {twice} would share a folder (two .npy files of one name); rename one")
     settings = GridSettings(targets=tuple(resolved), methods=tuple(methods), budget=budget, seeds=seeds,
-                            population=population, spec=spec, relax=relax, per_seed=per_seed)
+                            population=population, spec=spec, relax=relax, per_seed=per_seed,
+                            masks=None if masks is None else str(Path(masks).resolve()), decodes=decodes)
     for m in methods:
         if m == "ppo":
             try:
@@ -152,7 +183,14 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
             from .methods import make_method
 
             population_m, generations = search_size(m, settings)
-            make_method(m, fibers_per_face=5, population=population_m, generations=generations, trials=1)
+            make_method(SEARCH.get(m, m), fibers_per_face=5, population=population_m, generations=generations,
+                        trials=1)
+            if m == "memetic-masks":
+                for target in resolved:
+                    try:
+                        mask_starts(settings, fibers_for(target), population_m)
+                    except ValueError as exc:
+                        raise GridError(f"memetic-masks on {target_name(target)}: {exc}") from None
     return settings
 
 
@@ -252,7 +290,7 @@ def run_cell(cell: Cell, settings: GridSettings, device: str, progress: bool = T
 
 
 def _run(cell: Cell, settings: GridSettings, device: str, progress: bool, resume: bool):
-    k = 7 if cell.target == "monkey_saddle" else 5
+    k = fibers_for(cell.target)
     if cell.method == "ppo":
         from .rl import train
 
@@ -264,10 +302,11 @@ def _run(cell: Cell, settings: GridSettings, device: str, progress: bool, resume
     from .run import evolve
 
     population, generations = search_size(cell.method, settings)
-    method = make_method(cell.method, fibers_per_face=k, population=population, generations=generations,
-                         trials=cell.seeds, seed=0, first_trial=cell.first_seed)
+    method = make_method(SEARCH.get(cell.method, cell.method), fibers_per_face=k, population=population,
+                         generations=generations, trials=cell.seeds, seed=0, first_trial=cell.first_seed)
+    starts = mask_starts(settings, k, population) if cell.method == "memetic-masks" else None
     evolve(cell.folder, cell.target, method, settings.spec, settings.relax, device, resume=resume,
-           budget=settings.budget * cell.seeds, progress=progress, label=cell.label)
+           budget=settings.budget * cell.seeds, progress=progress, label=cell.label, starts=starts)
 
 
 def curves(history) -> list[tuple[np.ndarray, np.ndarray]]:

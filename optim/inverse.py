@@ -94,6 +94,13 @@ def _fixed(settings: dict) -> dict:
     return {**settings, "masks": masks}
 
 
+def default_decodes(population: int) -> int:
+    """The mask net's decodes in a first generation of ``population`` when none are asked for: half of it, at
+    most 12 (measured: 12 of 48 on the 25- and 50-voxel sheets, 8 of 16 on the 15-voxel one; bench/NOTES.md,
+    "The mask net starting the search")."""
+    return min(12, max(1, population // 2))
+
+
 def need_torch(what: str):
     """torch, or a ValueError that says how to install it (the mask net is a torch network)."""
     try:

@@ -219,3 +219,68 @@ def test_masks_command_trains_a_net_and_resumes_from_its_demonstrations(tmp_path
     assert (out / "demos_seed0.npz").stat().st_mtime_ns == demos_written
     assert load_masks(out / "masks_seed0.pt").k == 2
     assert main([*base, "--sheets", "30", "--resume"]) == 2 and "different settings (sheets)" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def learned5(tmp_path_factory):
+    """A net that knows two 5 + 5 designs of stepped fibers (compare's fiber count), its file, and the shape of
+    the first as a target file."""
+    genomes = np.array([
+        [[[1, 3, 13, 6], [0, 10, 14, 12], [3, 0, 5, 14], [9, 1, 12, 13], [2, 7, 8, 1]],
+         [[1, 11, 13, 8], [6, 0, 8, 14], [0, 5, 14, 3], [11, 2, 13, 12], [4, 13, 12, 9]]],
+        [[[0, 4, 14, 4], [2, 12, 13, 9], [7, 0, 11, 14], [1, 1, 5, 13], [10, 2, 14, 8]],
+         [[2, 2, 12, 12], [0, 9, 14, 11], [4, 14, 9, 0], [12, 1, 13, 14], [1, 6, 6, 0]]]])
+    result = simulate([genome_to_pattern(g) for g in genomes], spec=TINY)
+    assert result.converged.all()
+    folder = tmp_path_factory.mktemp("learned5")
+    config = MaskConfig(epochs=800, batch=2, width=32, validation=0.0, learning_rate=2e-3)
+    with one_torch_thread():
+        train_masks(result.top.astype(np.float32), genomes, config, seed=0, checkpoint=folder / "masks_seed0.pt",
+                    progress=False)
+    np.save(folder / "target.npy", result.top[0])
+    return folder / "masks_seed0.pt", folder / "target.npy"
+
+
+def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned5, tmp_path, capsys):
+    from fibersheet.cli import main
+
+    net, target = learned5
+    out = tmp_path / "cmp"
+    base = ["compare", "--quick", "--targets", str(target), "--seeds", "2", "--out", str(out)]
+    # One generation of 24 sheets a seed: from the net's 12 decodes it holds the design behind the target, from
+    # scratch it does not.
+    assert main([*base, "--methods", "memetic,memetic-masks", "--masks", str(net)]) == 0
+    rows = {r["method"]: r for r in json.loads((out / "compare.json").read_text())}
+    assert rows["memetic-masks"]["mean_error"] < 1e-6 and rows["memetic"]["best_error"] > 0.01
+    assert rows["memetic-masks"]["evaluations"] == rows["memetic"]["evaluations"] == 48
+    cell = out / "target" / "memetic-masks"
+    assert json.loads((cell / "config.json").read_text())["starts"] == {"masks": str(net.resolve()), "decodes": 12,
+                                                                         "seed": 0}
+    assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
+    capsys.readouterr()
+    # The folder keeps its net and decodes: a rerun with others is refused, and says which.
+    assert main([*base, "--methods", "memetic,memetic-masks", "--masks", str(net), "--decodes", "4"]) == 2
+    assert "decodes: None there, 4 asked" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--methods", "memetic-masks"], "method memetic-masks needs --masks FILE"),
+    (["--methods", "memetic", "--masks", "NET"], "add memetic-masks to --methods"),
+    (["--methods", "memetic", "--decodes", "3"], "--decodes needs --masks"),
+    (["--methods", "memetic-masks", "--masks", "NET", "--targets", "saddle,monkey_saddle"],
+     "memetic-masks on monkey_saddle: --masks NET places 5 fibers a face, not 7"),
+    (["--methods", "memetic-masks", "--masks", "NET", "--diameter", "25"], "for the 15-voxel sheet, not 25"),
+    (["--methods", "memetic-masks", "--masks", "NET", "--decodes", "25"], "--decodes must be 1 to the population (24)"),
+    (["--methods", "memetic-masks", "--masks", "nothing.pt"], "no such file"),
+])
+def test_compare_with_a_mask_net_bad_input_is_a_clear_error(learned5, tmp_path, capsys, args, message):
+    from fibersheet.cli import main
+
+    net, _ = learned5
+    args = [str(net) if a == "NET" else a for a in args]
+    out = tmp_path / "cmp"
+    targets = [] if "--targets" in args else ["--targets", "saddle"]
+    assert main(["compare", "--quick", *targets, *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message.replace("NET", str(net.resolve())) in err and "Traceback" not in err, err
+    assert not out.exists()
