@@ -760,7 +760,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--targets", default="saddle,monkey_saddle",
                     help="comma-separated: saddle, monkey_saddle, PATH.npy (default saddle,monkey_saddle)")
     cp.add_argument("--methods", default="memetic,ga,cmaes,afpo,ppo",
-                    help="comma-separated optimizers, each run on every target (default %(default)s)")
+                    help="comma-separated optimizers, each run on every target: memetic, ga, cmaes, afpo, ppo, "
+                         "ngopt, memetic-masks (with --masks) (default %(default)s)")
     cp.add_argument("--budget", type=int, help="simulated sheets per seed (default 2400, --quick 40)")
     cp.add_argument("--masks", type=Path,
                     help="the mask net (masks_seed0.pt from fibersheet masks) whose decodes start method "
