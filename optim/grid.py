@@ -52,8 +52,8 @@ class GridSettings:
     targets: names ("saddle", "monkey_saddle") or absolute paths of .npy height maps (n x n, metres).
     budget: simulated sheets per seed. population: None for each method's own (POPULATION), else the GA's
     population, the others' scaled alike. per_seed: a cell per seed, else one per target and method.
-    masks: the absolute path of the mask net whose first ``decodes`` start method memetic-masks (None: its
-    default share, ``optim.inverse.default_decodes``).
+    masks: the mask net (an absolute path) that starts method memetic-masks; decodes: how many of its decodes
+    (None: ``optim.inverse.default_decodes``).
     """
 
     targets: tuple[str, ...]
