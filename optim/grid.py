@@ -52,8 +52,8 @@ class GridSettings:
     targets: names ("saddle", "monkey_saddle") or absolute paths of .npy height maps (n x n, metres).
     budget: simulated sheets per seed. population: None for each method's own (POPULATION), else the GA's
     population, the others' scaled alike. per_seed: a cell per seed, else one per target and method.
-    masks: the mask net (an absolute path) that starts method memetic-masks; decodes: how many of its decodes
-    (None: ``optim.inverse.default_decodes``).
+    masks: the mask net (an absolute path) that starts method memetic-masks, and masks_sha256 its file's
+    digest; decodes: how many of its decodes (None: ``optim.inverse.default_decodes``).
     """
 
     targets: tuple[str, ...]
@@ -65,13 +65,14 @@ class GridSettings:
     relax: RelaxConfig = RelaxConfig()
     per_seed: bool = False
     masks: str | None = None
+    masks_sha256: str | None = None
     decodes: int | None = None
 
     def to_dict(self) -> dict:
         return {"targets": list(self.targets), "methods": list(self.methods), "budget": self.budget,
                 "seeds": self.seeds, "population": self.population, "sheet": self.spec.to_dict(),
                 "relax": self.relax.to_dict(), "per_seed": self.per_seed, "masks": self.masks,
-                "decodes": self.decodes}
+                "masks_sha256": self.masks_sha256, "decodes": self.decodes}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -105,6 +106,9 @@ def mask_starts(settings: GridSettings, k: int, population: int):
     decodes = default_decodes(population) if settings.decodes is None else settings.decodes
     starts = MaskStarts(Path(settings.masks), decodes, 0)
     starts.check(settings.spec.diameter_voxels, k, population)
+    if settings.masks_sha256 is not None and starts.sha256 != settings.masks_sha256:
+        raise GridError(f"the mask net {settings.masks} has changed since this comparison began (another "
+                        "training wrote it); restore it, or start a new comparison in another --out")
     return starts
 
 
@@ -188,9 +192,10 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
             if m == "memetic-masks":
                 for target in resolved:
                     try:
-                        mask_starts(settings, fibers_for(target), population_m)
+                        starts = mask_starts(settings, fibers_for(target), population_m)
                     except ValueError as exc:
                         raise GridError(f"memetic-masks on {target_name(target)}: {exc}") from None
+                settings = replace(settings, masks_sha256=starts.sha256)
     return settings
 
 
@@ -267,6 +272,9 @@ def run_cell(cell: Cell, settings: GridSettings, device: str, progress: bool = T
     if grid is not None and not (Path(grid) / "grid.json").is_file():
         raise GridError(f"{grid}/grid.json is not visible on {socket.gethostname()}: --out must be a folder that "
                         "every node of the cluster shares with the machine that runs compare")
+    if grid is not None and cell.method == "memetic-masks" and not Path(settings.masks).is_file():
+        raise GridError(f"the mask net {settings.masks} is not visible on {socket.gethostname()}: --masks must be "
+                        "a file on storage that every node of the cluster shares")
     if is_complete(cell):
         return {"cell": cell.label, "state": "skipped", "wall_s": 0.0}
     resumed = progress_so_far(cell)

@@ -16,6 +16,7 @@ A run folder (``fibersheet masks --out DIR``) holds:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import dataclass
@@ -137,6 +138,14 @@ class MaskStarts:
     def designer(self) -> MaskDesigner:
         return read_masks(self.path)  # read once, however many targets it starts
 
+    @cached_property
+    def sha256(self) -> str:
+        """The net file's digest: a resumed run or comparison must start from the same net, and training
+        rewrites the file after every epoch."""
+        self.designer  # a missing or broken file is named first
+        with open(self.path, "rb") as f:
+            return hashlib.file_digest(f, "sha256").hexdigest()
+
     def check(self, n: int, k: int, population: int) -> None:
         designer = self.designer
         if designer.n != n:
@@ -152,4 +161,5 @@ class MaskStarts:
         return self.designer.designs(np.where(disc, target, np.nan), self.count, self.seed)
 
     def to_dict(self) -> dict:
-        return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed}
+        return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed,
+                "sha256": self.sha256}

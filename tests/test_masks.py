@@ -2,7 +2,9 @@
 design from its fiber maps, a net that learns demonstrated designs, exact resume, and clear errors.
 15-voxel sheets."""
 
+import hashlib
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -163,7 +165,8 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     best = json.loads((out / "best.json").read_text())
     assert best["best_error"] < 1e-6 and best["evaluations"] == 8
     starts = json.loads((out / "config.json").read_text())["starts"]
-    assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0}
+    assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0,
+                      "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest()}
     # The report says how the run started.
     report = tmp_path / "report.md"
     assert main(["report", str(out), "--out", str(report)]) == 0
@@ -254,13 +257,26 @@ def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned
     assert rows["memetic-masks"]["mean_error"] < 1e-6 and rows["memetic"]["best_error"] > 0.01
     assert rows["memetic-masks"]["evaluations"] == rows["memetic"]["evaluations"] == 48
     cell = out / "target" / "memetic-masks"
+    digest = hashlib.sha256(net.read_bytes()).hexdigest()
     assert json.loads((cell / "config.json").read_text())["starts"] == {"masks": str(net.resolve()), "decodes": 12,
-                                                                         "seed": 0}
+                                                                         "seed": 0, "sha256": digest}
+    assert json.loads((out / "grid.json").read_text())["masks_sha256"] == digest
     assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
     capsys.readouterr()
     # The folder keeps its net and decodes: a rerun with others is refused, and says which.
     assert main([*base, "--methods", "memetic,memetic-masks", "--masks", str(net), "--decodes", "4"]) == 2
     assert "decodes: None there, 4 asked" in capsys.readouterr().err
+    # Nor may the net's file change under it, as a training that goes on rewrites it after every epoch.
+    net2 = tmp_path / "net2.pt"
+    shutil.copy(net, net2)
+    again = [*base[:-1], str(tmp_path / "cmp2"), "--methods", "memetic-masks", "--masks", str(net2)]
+    assert main(again) == 0
+    saved = torch.load(net2, weights_only=False)
+    saved["epoch"] += 1  # one more epoch's checkpoint: the same net for the decodes, another file
+    torch.save(saved, net2)
+    capsys.readouterr()
+    assert main(again) == 2
+    assert "masks_sha256" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args, message", [
