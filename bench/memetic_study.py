@@ -152,7 +152,8 @@ def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[d
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "memetic_study.json").write_text(json.dumps(
         {"device": args.device, "budget": args.budget, "diameter": args.diameter, "variants": variants,
-         "reachable_seed": args.reachable_seed, "reachable_literal": args.reachable_literal,
+         "reachable": args.reachable, "reachable_seed": args.reachable_seed,
+         "reachable_literal": args.reachable_literal,
          "masks": None if args.masks is None else str(args.masks), "decodes": args.decodes if args.masks else 0,
          "wall_s": wall, "workers": len(groups), **timing, "rows": rows},
         indent=1))
