@@ -300,3 +300,18 @@ def test_compare_with_a_mask_net_bad_input_is_a_clear_error(learned5, tmp_path, 
     err = capsys.readouterr().err
     assert message.replace("NET", str(net.resolve())) in err and "Traceback" not in err, err
     assert not out.exists()
+
+
+def test_a_node_that_cannot_see_the_mask_net_says_so(learned5, tmp_path):
+    from optim.grid import GridError, make_settings, open_grid, plan, run_cell
+
+    net, target = learned5
+    moved = tmp_path / "net.pt"
+    shutil.copy(net, moved)
+    settings = make_settings([str(target)], ["memetic-masks"], 24, 1, 10, TINY, masks=moved, per_seed=True)
+    out = tmp_path / "cmp"
+    settings = open_grid(out, settings)
+    (cell,) = plan(out, settings)
+    moved.unlink()  # as on a node whose storage does not hold it
+    with pytest.raises(GridError, match="is not visible on .*: --masks must be a file on storage that every node"):
+        run_cell(cell, settings, "cpu", progress=False, grid=out)
