@@ -85,7 +85,10 @@ def main():
             and (args.variant is None or r["variant"] == args.variant)]
     if not rows:
         raise SystemExit(f"error: {args.study} has no reachable targets")
-    count = 1 + max(int(r["target"].removeprefix("reachable")) for r in rows)
+    # The study's own count: its targets are the first that settle of twice as many drawn (older studies did
+    # not write it, and drew at least as many as their last target's index).
+    count = study.get("reachable", 1 + max(int(r["target"].removeprefix("reachable")) for r in rows))
+    align = None if study.get("reachable_literal") else "plane"  # as the study scored them
     spec = SheetSpec(diameter_voxels=study["diameter"])
     genomes, tops = reachable_designs(count, study["reachable_seed"], 5, spec, args.device)
     out, far, total, better, tried = [], 0, 0, 0, 0
@@ -100,10 +103,15 @@ def main():
         print(f"{r['variant']:<10} {r['target']:<12} {r['best_error']:7.2%}  top {dist[0]}  bottom {dist[1]}")
         if args.swaps:
             kids, what = true_swaps(found, genomes[i])
-            errors = Evaluator(tops[i], spec, device=args.device, align=None)(kids).errors
+            # The found design is simulated again beside its changes, on this device, as the baseline.
+            evaluate = Evaluator(tops[i], spec, device=args.device, align=align)
+            errors = evaluate(np.concatenate([found[None], kids])).errors
+            own, errors = float(errors[0]), errors[1:]
+            row["found_here"] = own
             row["swaps"] = [{"change": w, "error": float(e)} for w, e in zip(what, errors)]
-            better, tried = better + int(np.sum(errors < r["best_error"])), tried + len(errors)
-            print("    " + "; ".join(f"{w}: {e:.2%}" for w, e in zip(what, errors)), flush=True)
+            better, tried = better + int(np.sum(errors < own)), tried + len(errors)
+            print(f"    found, simulated here: {own:.2%}; " + "; ".join(f"{w}: {e:.2%}" for w, e in zip(what, errors)),
+                  flush=True)
         out.append(row)
     path = args.out or args.study.with_name("found_designs.json")
     path.write_text(json.dumps({"study": str(args.study), "near": args.near, "far": far, "fibers": total,
