@@ -146,7 +146,9 @@ def fibers_per_face(args, n: int) -> int:
     """--fibers-per-face, or the target's default (7 for the monkey saddle, 5 otherwise), checked against the
     n-voxel sheet: n parallel fibers already cover every row of a face, so more than n is a typo, and a run of
     that many fibers a face would only crawl."""
-    k = args.fibers_per_face if args.fibers_per_face is not None else (7 if args.target == "monkey_saddle" else 5)
+    from optim.methods import paper_fibers
+
+    k = args.fibers_per_face if args.fibers_per_face is not None else paper_fibers(args.target)
     if not 1 <= k <= n:
         raise ValueError(f"--fibers-per-face {k}: a face takes 1 to {n} fibers on the {n}-voxel sheet")
     return k

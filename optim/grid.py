@@ -31,6 +31,7 @@ import numpy as np
 from sim import RelaxConfig, SheetSpec
 from sim.targets import NAMES, load_target
 
+from .methods import paper_fibers
 from .run import CELL_FILE, write_json
 
 METHODS = ("memetic", "ga", "cmaes", "afpo", "ppo", "ngopt", "memetic-masks")
@@ -91,11 +92,6 @@ class Cell:
         if self.seeds == 1:
             return f"{self.name} {self.method} seed {self.first_seed}"
         return f"{self.name} {self.method} ({self.seeds} seeds)"
-
-
-def fibers_for(target: str) -> int:
-    """Fibers a face: the paper's 7 for its monkey saddle, 5 for every other target."""
-    return 7 if target == "monkey_saddle" else 5
 
 
 def mask_starts(settings: GridSettings, k: int, population: int):
@@ -190,12 +186,14 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
             make_method(SEARCH.get(m, m), fibers_per_face=5, population=population_m, generations=generations,
                         trials=1)
             if m == "memetic-masks":
+                from .inverse import file_sha256
+
                 for target in resolved:
                     try:
-                        starts = mask_starts(settings, fibers_for(target), population_m)
+                        mask_starts(settings, paper_fibers(target), population_m)
                     except ValueError as exc:
                         raise GridError(f"memetic-masks on {target_name(target)}: {exc}") from None
-                settings = replace(settings, masks_sha256=starts.sha256)
+                settings = replace(settings, masks_sha256=file_sha256(settings.masks))
     return settings
 
 
@@ -298,7 +296,7 @@ def run_cell(cell: Cell, settings: GridSettings, device: str, progress: bool = T
 
 
 def _run(cell: Cell, settings: GridSettings, device: str, progress: bool, resume: bool):
-    k = fibers_for(cell.target)
+    k = paper_fibers(cell.target)
     if cell.method == "ppo":
         from .rl import train
 

@@ -102,6 +102,13 @@ def default_decodes(population: int) -> int:
     return min(12, max(1, population // 2))
 
 
+def file_sha256(path) -> str:
+    """A file's sha256, hex: a net file is rewritten after every epoch of its training, and a resumed run or
+    comparison must start from the same net."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
 def need_torch(what: str):
     """torch, or a ValueError that says how to install it (the mask net is a torch network)."""
     try:
@@ -140,11 +147,8 @@ class MaskStarts:
 
     @cached_property
     def sha256(self) -> str:
-        """The net file's digest: a resumed run or comparison must start from the same net, and training
-        rewrites the file after every epoch."""
         self.designer  # a missing or broken file is named first
-        with open(self.path, "rb") as f:
-            return hashlib.file_digest(f, "sha256").hexdigest()
+        return file_sha256(self.path)
 
     def check(self, n: int, k: int, population: int) -> None:
         designer = self.designer

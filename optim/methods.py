@@ -8,6 +8,11 @@ from .ga import GA, GAConfig
 from .memetic import Memetic, MemeticConfig
 
 
+def paper_fibers(target: str) -> int:
+    """Fibers a face the paper gives a target: 7 for its monkey saddle, 5 for every other."""
+    return 7 if target == "monkey_saddle" else 5
+
+
 def generations_for(name: str, population: int, budget: int) -> int:
     """Generations that spend at most ``budget`` sheets a trial at ``population`` a generation: the first
     generation simulates the population, each later one its new sheets (the GA keeps its best: one fewer)."""

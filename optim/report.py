@@ -13,6 +13,7 @@ from sim.metrics import hausdorff_distance
 
 from .evaluate import genome_to_pattern
 from .ga import random_genomes
+from .methods import paper_fibers
 from .run import read_config
 
 PAPER = {
@@ -164,7 +165,7 @@ def protocol_gaps(info: dict) -> list[str]:
         gaps.append(f"{n}-voxel sheet (paper: 50)")
     if info["spec"] != SheetSpec(diameter_voxels=n):
         gaps.append("other sheet settings than the paper's (see config.json)")
-    fibers = 7 if info["target"] == "monkey_saddle" else 5
+    fibers = paper_fibers(info["target"])
     if s["fibers_per_face"] != fibers:
         gaps.append(f"{s['fibers_per_face']} fibers per face (paper: {fibers})")
     return gaps
@@ -225,7 +226,7 @@ def report(run_dirs, seed: int = 0) -> str:
         lines.append(f"| best | {np.min(errors):.2%} | {paper['best']:.2%} |" if paper else
                      f"| best | {np.min(errors):.2%} | |")
         floor = FLOOR.get(target)
-        if floor and n == 50 and k == (7 if target == "monkey_saddle" else 5) and not aligned:
+        if floor and n == 50 and k == paper_fibers(target) and not aligned:
             lines += ["", f"The best error any method has reached for this target on this sheet: "
                           f"{floor['error']:.2%} ({floor['how']}; bench/NOTES.md)."]
         patterns = info["patterns"]
