@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
-from optim.inverse import MaskStarts  # noqa: E402
+from optim.inverse import RESTARTS, MaskStarts  # noqa: E402
 from optim.lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
 from optim.memetic import MemeticConfig  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
@@ -83,7 +83,7 @@ def main():
         # One name with several fiber counts (monkey_saddle:7,monkey_saddle:10) gets the count in its label.
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
-    nets = {}  # decodes -> MaskStarts, so that the net is read once
+    nets = {}  # (decodes, restarts) -> MaskStarts, so that the net is read once
     for vname, fields in variants.items():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
@@ -91,23 +91,26 @@ def main():
         budget = fields.pop("budget", args.budget)  # and with a budget of its own;
         offset = fields.pop("seed", 0)  # its seeds start here (the search's spread over seeds, same targets)
         decodes = fields.pop("decodes", args.decodes if args.masks else 0)  # and its own mask start (0: none)
+        restarts = fields.pop("restarts", RESTARTS)  # with decodes leading that many restarts (0: none)
         if decodes and args.masks is None:
             raise SystemExit(f"error: variant {vname} asks for {decodes} decodes without --masks")
-        starts = nets.setdefault(decodes, MaskStarts(args.masks, decodes, 0)) if decodes else None
+        starts = (nets.setdefault((decodes, restarts), MaskStarts(args.masks, decodes, 0, restarts)) if decodes
+                  else None)
         for label, target, k, align, seed in targets:
             if not label.startswith(only) or seed >= seeds:
                 continue
             config = MemeticConfig(fibers_per_face=k, trials=1, seed=offset + seed, generations=10**6, **fields)
-            initial = None
+            initial = later = None
             if starts is not None:
                 try:
                     starts.check(args.diameter, int(k), config.population)
                 except ValueError as exc:
                     raise SystemExit(f"error: {label}: {exc}") from None
-                initial = starts(target)
+                initial, later = starts.designs(target)
             searches.append({"variant": vname, "target": label, "seed": offset + seed, "config": config,
                              "decodes": decodes, "budget": budget, "top": target,
-                             "align": None if align else "plane", "initial": initial})
+                             "align": None if align else "plane", "initial": initial,
+                             "later": later, "restart_decodes": restarts if decodes else 0})
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
     groups = start_groups(searches, worker_count(args.workers, len(searches)), spec.diameter_voxels, args.run_length)
     t0 = time.perf_counter()
@@ -139,14 +142,15 @@ def write(args, variants, searches, groups, checkpoints, wall, timing) -> list[d
     """OUT/memetic_study.json with each search's best error at the checkpoints reached so far."""
     rows = []
     results = [r for got in call_all(groups, "results") for r in got]
-    for s, (history, best, evaluations, genome) in zip(searches, results):
+    restarts = [r for got in call_all(groups, "restarts") for r in got]
+    for s, (history, best, evaluations, genome), pools in zip(searches, results, restarts):
         # A checkpoint the search has not reached yet (a study cut short) has no error; one past a spent
         # budget has the search's last.
         spent = evaluations + s["config"].population > s["budget"]
         at = {str(b): min([r["best_error"] for r in history if r["evaluations"] <= b], default=None)
               if spent or evaluations >= b else None for b in checkpoints}
         rows.append({"variant": s["variant"], "target": s["target"], "seed": s["seed"], "decodes": s["decodes"],
-                     "error_at": at,
+                     "restart_decodes": s["restart_decodes"], "restarts": pools, "error_at": at,
                      "best_error": best, "evaluations": evaluations, "best_genome": genome,
                      "curve": [[r["evaluations"], r["best_error"]] for r in history]})
     args.out.mkdir(parents=True, exist_ok=True)

@@ -29,6 +29,7 @@ from sim import RelaxConfig, SheetSpec
 from sim.grid import disc_mask
 
 from .masks import MaskConfig, MaskDesigner, load_masks
+from .memetic import design_key
 from .run import RunError, write_json
 
 
@@ -102,6 +103,11 @@ def default_decodes(population: int) -> int:
     return min(12, max(1, population // 2))
 
 
+# Restarts led by the net's further decodes: a search of 2,400 sheets at 48 a generation, patience 12,
+# restarts at most three times (after generations 13, 26 and 39).
+RESTARTS = 3
+
+
 def file_sha256(path) -> str:
     """A file's sha256, hex: a net file is rewritten after every epoch of its training, and a resumed run or
     comparison must start from the same net."""
@@ -135,11 +141,14 @@ def read_masks(path: Path) -> MaskDesigner:
 @dataclass(frozen=True)
 class MaskStarts:
     """The mask net's ``count`` decodes of the target (``MaskDesigner.designs``, seeded) as the first designs of
-    every trial of a search. Called with the target (n, n) metres, NaN or anything off the disc."""
+    every trial of a search, and ``restarts`` times ``count`` more, ``count`` to lead each of its first
+    restarts (``Memetic``'s ``later``; 0: restarts from fresh designs alone). Called with the target (n, n)
+    metres, NaN or anything off the disc."""
 
     path: Path
     count: int
     seed: int
+    restarts: int = RESTARTS
 
     @cached_property
     def designer(self) -> MaskDesigner:
@@ -158,12 +167,33 @@ class MaskStarts:
             raise ValueError(f"--masks {self.path} places {designer.k} fibers a face, not {k}")
         if not isinstance(self.count, int) or not 1 <= self.count <= population:
             raise ValueError(f"--decodes must be 1 to the population ({population}), got {self.count!r}")
+        if not isinstance(self.restarts, int) or self.restarts < 0:
+            raise ValueError(f"the restarts' decodes must be a count of restarts (0: none), got {self.restarts!r}")
 
     def __call__(self, target: np.ndarray) -> np.ndarray:
+        """int64 (count, 2, k, 4): the first generation's decodes."""
+        return self.designs(target)[0]
+
+    def designs(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The first generation's decodes (count, 2, k, 4) and the restarts' (restarts, count, 2, k, 4), int64,
+        from one seeded draw, whose first ``count`` are those of a start without restarts. The restarts get
+        the draw's further designs that are new sheets, in order; a confident net decodes many alike, and
+        the slots they leave repeat earlier ones, which the search skips as simulated (None: no new one)."""
         target = np.asarray(target, np.float64)
-        disc = disc_mask(target.shape[-1])
-        return self.designer.designs(np.where(disc, target, np.nan), self.count, self.seed)
+        n = target.shape[-1]
+        disc = disc_mask(n)
+        every = self.designer.designs(np.where(disc, target, np.nan), self.count * (1 + self.restarts), self.seed)
+        first, seen, new = every[:self.count], set(), []
+        for i, design in enumerate(every):
+            key = design_key(design, n)
+            if key not in seen and i >= self.count:
+                new.append(design)
+            seen.add(key)
+        if not new:
+            return first, None
+        slots = np.resize(np.arange(len(new)), self.restarts * self.count)
+        return first, np.stack(new)[slots].reshape(self.restarts, self.count, *every.shape[1:])
 
     def to_dict(self) -> dict:
         return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed,
-                "sha256": self.sha256}
+                "sha256": self.sha256, "restarts": self.restarts}

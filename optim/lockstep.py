@@ -4,7 +4,8 @@ what shares its batch. The searches' host work (the surrogate, the swaps, the co
 processes while the main process keeps the GPU. Used by ``optim.distill`` and the studies in bench/.
 
 A search is a dict: {"config": MemeticConfig, "budget": sheets, "top": (n, n) target, metres, "align": as
-``Evaluator``'s, optionally "initial": designs its first generation starts from}; other keys are the caller's.
+``Evaluator``'s, optionally "initial": designs its first generation starts from, and "later": those of its
+restarts}; other keys are the caller's.
 """
 
 from __future__ import annotations
@@ -60,8 +61,8 @@ class Group:
         spec = SheetSpec(diameter_voxels=n)
         self.n = n
         self.budgets = [s["budget"] for s in searches]
-        self.items = [(Memetic(s["config"], initial=s.get("initial")), Evaluator(s["top"], spec, align=s["align"]))
-                      for s in searches]
+        self.items = [(Memetic(s["config"], initial=s.get("initial"), later=s.get("later")),
+                       Evaluator(s["top"], spec, align=s["align"])) for s in searches]
         if states is None:
             self.states = [m.start_state(e) for m, e in self.items]
         else:
@@ -109,6 +110,10 @@ class Group:
     def results(self) -> list:
         return [(st.history, float(st.best_errors[0]), st.evaluations, st.best_genomes[0].tolist())
                 for st in self.states]
+
+    def restarts(self) -> list[int]:
+        """How often each search's pool started afresh."""
+        return [0 if st.restarts is None else int(st.restarts[0]) for st in self.states]
 
     def close(self):
         pass

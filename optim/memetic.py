@@ -23,7 +23,9 @@ height error and a curvature error (``evaluate.curvature_errors``, weight ``curv
 some of the true fibers right bends the sheet rightly where they lie, which the height error, summing every
 fiber's miss over the whole disc, rewards less; the design reported is the one of least height error. When a
 trial's best has not improved for ``patience`` generations the pool restarts from fresh designs (the best so
-far is kept apart and reported); fresh designs come from four priors (evenly spaced parallel chords along
+far is kept apart and reported), led by the next of the caller's ``later`` designs where it gave them (more of
+a mask net's decodes: a restart from random designs does not come back near a start that was close to the
+answer); fresh designs come from four priors (evenly spaced parallel chords along
 the principal directions of the target's best-fit quadric, a ``lattice`` share of them; the paper's uniform
 draw, rows and columns, and the guide on the flat sheet).
 
@@ -243,15 +245,18 @@ class MemeticState:
     pending: list | str | None = None  # per trial (kids, parents, moves, features) of a proposal, or IN_WORKERS
     data: list | None = None  # per trial: the surrogate's (features float16 (m, p), disc heights float32 (m, q))
     changes: list | None = None  # per trial: the best design's simulated one-fiber ``Changes``, or None
+    restarts: np.ndarray | None = None  # per trial: how often its pool started afresh (None: a run before them)
 
 
 class Memetic:
     name = "memetic"
 
     def __init__(self, config: MemeticConfig, initial: np.ndarray | None = None, workers: int | None = None,
-                 known: tuple[np.ndarray, np.ndarray] | None = None):
+                 known: tuple[np.ndarray, np.ndarray] | None = None, later: np.ndarray | None = None):
         """initial: designs (j, 2, k, 4) that every trial's first generation simulates before its fresh ones,
-        for example a learned policy's design to refine; j must not exceed the population. known: designs
+        for example a learned policy's design to refine; j must not exceed the population. later: designs
+        (r, j, 2, k, 4), the i-th of which a trial's i-th restart simulates first (restarts past r draw fresh
+        designs alone). known: designs
         (j, 2, k, 4) and their settled tops (j, n, n), metres, simulated before on the same sheet (a library's):
         every trial starts with them in its pool, its memo and its surrogate's data, and they cost no sheets,
         so the first generation already screens and moves from them. workers: processes
@@ -262,9 +267,9 @@ class Memetic:
         self.config = config
         self.workers = workers
         self._pool = None
-        self.initial = None
-        if initial is not None:
-            self.set_initial(initial)
+        self.initial = self.later = None
+        if initial is not None or later is not None:
+            self.set_initial(initial, later)
         self.known = None
         if known is not None:
             genomes, tops = np.asarray(known[0], dtype=np.int64), np.asarray(known[1], dtype=np.float64)
@@ -274,18 +279,28 @@ class Memetic:
                                  f"and {tops.shape}")
             self.known = (genomes, tops)
 
-    def set_initial(self, initial: np.ndarray) -> None:
-        """The designs (j, 2, k, 4) every trial's first generation simulates first (as ``initial`` above); set
-        before the first step, for starts that depend on the target (``evolve --masks``)."""
-        initial = np.asarray(initial, dtype=np.int64)
-        if initial.ndim == 3:
-            initial = initial[None]
-        k = self.config.fibers_per_face
-        if initial.ndim != 4 or initial.shape[1:] != (2, k, 4):
-            raise ValueError(f"initial designs must have shape (j, 2, {k}, 4), got {initial.shape}")
-        if len(initial) > self.config.population:
-            raise ValueError(f"{len(initial)} initial designs do not fit a generation of {self.config.population}")
-        self.initial = initial
+    def set_initial(self, initial: np.ndarray | None, later: np.ndarray | None = None) -> None:
+        """The designs (j, 2, k, 4) every trial's first generation simulates first, and those (r, j, 2, k, 4)
+        of its restarts (as ``initial`` and ``later`` above); set before the first step, for starts that
+        depend on the target (``evolve --masks``)."""
+        k, population = self.config.fibers_per_face, self.config.population
+        if initial is not None:
+            initial = np.asarray(initial, dtype=np.int64)
+            if initial.ndim == 3:
+                initial = initial[None]
+            if initial.ndim != 4 or initial.shape[1:] != (2, k, 4):
+                raise ValueError(f"initial designs must have shape (j, 2, {k}, 4), got {initial.shape}")
+            if len(initial) > population:
+                raise ValueError(f"{len(initial)} initial designs do not fit a generation of {population}")
+        if later is not None:
+            later = np.asarray(later, dtype=np.int64)
+            if later.ndim != 5 or later.shape[2:] != (2, k, 4):
+                raise ValueError(f"the restarts' designs must have shape (r, j, 2, {k}, 4), got {later.shape}")
+            if later.shape[1] > population:
+                raise ValueError(f"{later.shape[1]} designs a restart do not fit a generation of {population}")
+            if not len(later) or not later.shape[1]:
+                later = None
+        self.initial, self.later = initial, later
 
     @property
     def new_per_generation(self) -> int:
@@ -354,6 +369,10 @@ class Memetic:
 
         if state.generation < 0 and self.initial is not None:
             for child in self.initial:
+                take(child, -1, [], kind=GIVEN)
+        elif not len(pool) and self.later is not None and state.restarts is not None:
+            restart = int(state.restarts[t])
+            for child in self.later[restart - 1] if 1 <= restart <= len(self.later) else ():
                 take(child, -1, [], kind=GIVEN)
         if state.generation < 0 and c.even > 0:
             evens = len(kids) + min(int(c.even * count), count - len(kids))
@@ -498,14 +517,15 @@ class Memetic:
         """The state before the first generation: empty pools, whose first proposal is all fresh designs."""
         c, n = self.config, evaluator.spec.diameter_voxels
         T, k, m = c.trials, c.fibers_per_face, len(MOVES)
-        if self.initial is not None and np.any((self.initial < 0) | (self.initial >= n)):
-            raise ValueError(f"an initial design has an endpoint off the {n}-voxel grid")
+        for given in (self.initial, self.later):
+            if given is not None and np.any((given < 0) | (given >= n)):
+                raise ValueError(f"an initial design has an endpoint off the {n}-voxel grid")
         empty = [np.zeros((0, 2, k, 4), np.int64) for _ in range(T)]
         state = MemeticState(-1, empty, [np.zeros(0) for _ in range(T)], [np.zeros((0, n, n)) for _ in range(T)],
                              np.zeros((T, 2, k, 4), np.int64), np.full(T, np.inf), np.zeros((T, n, n)),
                              np.zeros((T, m)), np.zeros((T, m)), np.zeros(T, np.int64),
                              trial_rngs(c.seed, T, c.first_trial), [],
-                             [{} for _ in range(T)], 0)
+                             [{} for _ in range(T)], 0, restarts=np.zeros(T, np.int64))
         if self.known is not None:
             self._take_known(state, evaluator)
         return state
@@ -558,7 +578,7 @@ class Memetic:
         if min(count, self.config.trials) < 2:
             return None
         if self._pool is None:
-            self._pool = TrialWorkers(self.config, self.initial, evaluator, count)
+            self._pool = TrialWorkers(self.config, (self.initial, self.later), evaluator, count)
         return self._pool
 
     def propose(self, state: MemeticState, evaluator: Evaluator) -> np.ndarray:
@@ -726,6 +746,8 @@ class Memetic:
             # Start the pool afresh: the next generation is all fresh designs; the best stays in best_*.
             keep = keep[:0]
             state.stall[t] = 0
+            if state.restarts is not None:
+                state.restarts[t] += 1
             state.successes[t] = 0
             state.uses[t] = 0
         state.pool[t], state.pool_errors[t], state.pool_tops[t] = genomes[keep], errs[keep], tps[keep]

@@ -184,9 +184,9 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
 
     budget: stop before a generation would take the simulated sheets past this many.
     label: what the progress bar says is running (default: the method's name).
-    starts: designs for the first generation made from the target (``optim.inverse.MaskStarts``: called with
-    the target's heights, it gives designs (j, 2, k, 4); its ``to_dict`` is kept in config.json), for a
-    method with ``set_initial`` (the memetic search).
+    starts: designs for the first generation and the restarts made from the target (``optim.inverse.MaskStarts``:
+    its ``designs`` of the target's heights gives (j, 2, k, 4) and (r, j, 2, k, 4); its ``to_dict`` is kept in
+    config.json), for a method with ``set_initial`` (the memetic search).
     """
     ga = method.config
     from tqdm import tqdm
@@ -223,7 +223,7 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
     target_map = load_target(target, spec, relax, device)  # validated before anything is written
     evaluator = Evaluator(target_map, spec, relax, device, align=align)
     if starts is not None:
-        method.set_initial(starts(target_map))
+        method.set_initial(*starts.designs(target_map))
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         write_json(out / "config.json", settings)

@@ -25,7 +25,7 @@ import numpy as np
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 # What a trial's state holds per trial (the rest, generation, evaluations and history, is the run's).
 PER_TRIAL = ("pool", "pool_errors", "pool_tops", "best_genomes", "best_errors", "best_tops", "successes", "uses",
-             "stall", "rngs", "memo", "data", "changes")
+             "stall", "rngs", "memo", "data", "changes", "restarts")
 
 
 @contextmanager
@@ -82,12 +82,14 @@ def put_trial(state, t: int, sub):
         target[t] = value[0]
 
 
-def _serve(conn, config, initial, target, spec, align, trials):
-    """A worker: the one-trial searches of ``trials`` (the run's trial indices), answering the main process."""
+def _serve(conn, config, given, target, spec, align, trials):
+    """A worker: the one-trial searches of ``trials`` (the run's trial indices), answering the main process;
+    given: the searches' (initial, later) designs."""
     from .evaluate import Evaluator
     from .memetic import Memetic
 
-    searches = [Memetic(replace(config, trials=1, first_trial=config.first_trial + t), initial=initial)
+    initial, later = given
+    searches = [Memetic(replace(config, trials=1, first_trial=config.first_trial + t), initial=initial, later=later)
                 for t in trials]
     evaluator = Evaluator(target, spec, align=align)
     n = spec.diameter_voxels
@@ -119,7 +121,7 @@ def _serve(conn, config, initial, target, spec, align, trials):
 class TrialWorkers:
     """Worker processes that own a run's trials, contiguous shares of them, in the run's trial order."""
 
-    def __init__(self, config, initial, evaluator, workers: int):
+    def __init__(self, config, given, evaluator, workers: int):
         trials = config.trials
         self.shares = [[int(t) for t in s] for s in np.array_split(np.arange(trials), min(workers, trials)) if len(s)]
         context = multiprocessing.get_context("spawn")
@@ -128,7 +130,7 @@ class TrialWorkers:
             for share in self.shares:
                 mine, theirs = context.Pipe()
                 process = context.Process(target=_serve, daemon=True, args=(
-                    theirs, config, initial, evaluator.target, evaluator.spec, evaluator.align, share))
+                    theirs, config, given, evaluator.target, evaluator.spec, evaluator.align, share))
                 process.start()
                 self.conns.append(mine)
                 self.processes.append(process)

@@ -12,6 +12,7 @@ import torch
 
 from optim.evaluate import genome_to_pattern
 from optim.imitation import canonical, symmetries
+from optim.inverse import RESTARTS, MaskStarts
 from optim.masks import Features, MaskConfig, decode, fields, line_catalog, load_masks, scales, train_masks
 from optim.memetic import design_key
 from optim.moves import inert_fiber
@@ -166,7 +167,20 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     assert best["best_error"] < 1e-6 and best["evaluations"] == 8
     starts = json.loads((out / "config.json").read_text())["starts"]
     assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0,
-                      "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest()}
+                      "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest(), "restarts": RESTARTS}
+    # One draw gives the first generation's decodes, those of a start without restarts, and then the
+    # restarts' further decodes: only new sheets, each at most once before the slots left repeat them.
+    # A shape the net never saw, so that its noisy decodes differ (of its own shapes it decodes little else).
+    mixed = 0.5 * (tops[0] + tops[1])
+    first, later = MaskStarts(learned[1], 4, 0).designs(mixed)
+    np.testing.assert_array_equal(first, MaskStarts(learned[1], 4, 0, restarts=0)(mixed))
+    # Of its own shape it decodes nothing new: no designs for the restarts, which start fresh.
+    assert MaskStarts(learned[1], 4, 0).designs(tops[1])[1] is None
+    assert later.shape == (RESTARTS, 4, 2, 2, 4)
+    keys = [design_key(g, 15) for g in later.reshape(-1, 2, 2, 4)]
+    assert not {design_key(g, 15) for g in first} & set(keys)
+    new = list(dict.fromkeys(keys))
+    assert keys == [new[i % len(new)] for i in range(len(keys))]
     # The report says how the run started.
     report = tmp_path / "report.md"
     assert main(["report", str(out), "--out", str(report)]) == 0

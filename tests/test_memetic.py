@@ -322,9 +322,12 @@ def test_trials_in_worker_processes_end_exactly_as_in_one(axis_target, tmp_path)
 
     from optim.trials import TrialError, auto_workers
 
+    # Short patience and designs for the restarts: the workers keep each trial's restart count too.
+    later = np.array([[[[[0, 4, 14, 4], [0, 10, 14, 10], [0, 0, 0, 0]], [[7, 0, 7, 14], [0, 0, 0, 0], [0, 0, 0, 0]]]]])
+
     def search(workers):
-        return Memetic(MemeticConfig(fibers_per_face=3, trials=3, seed=4, population=8, generations=10**6),
-                       workers=workers)
+        return Memetic(MemeticConfig(fibers_per_face=3, trials=3, seed=4, population=8, generations=10**6,
+                                     patience=1), workers=workers, later=later)
 
     def steps(method, state, evaluator, count):
         for _ in range(count):
@@ -361,16 +364,20 @@ def test_trials_in_worker_processes_end_exactly_as_in_one(axis_target, tmp_path)
     finally:
         parallel.close()
     assert split.history == one.history and split.evaluations == one.evaluations == 5 * 3 * 8
+    assert split.restarts.tolist() == one.restarts.tolist() and one.restarts.max() > 0
     np.testing.assert_array_equal(split.best_genomes, one.best_genomes)
     for t in range(3):
         np.testing.assert_array_equal(split.pool[t], one.pool[t])
         assert split.memo[t] == one.memo[t]
+    restarted = int(np.argmax(one.restarts))
+    one = serial.step(one, evaluator)  # the restarted trial's next generation takes the restart's design
+    assert design_key(later[0, 0], 15) in one.memo[restarted]
     again = search(2)
     try:
-        resumed = steps(again, pickle.loads(saved), evaluator, 3)
+        resumed = steps(again, pickle.loads(saved), evaluator, 4)
     finally:
         again.close()
-    assert resumed.history == one.history
+    assert resumed.history == one.history and resumed.memo == one.memo
     np.testing.assert_array_equal(resumed.best_genomes, one.best_genomes)
     assert auto_workers(3, "cpu") == 1 and auto_workers(1, "cuda") == 1 and auto_workers(3, "cuda") >= 1
     with pytest.raises(ValueError, match="workers must be"):
@@ -525,6 +532,37 @@ def test_initial_design_is_simulated_first(axis_target):
         Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known + 20).start(evaluator)
     with pytest.raises(ValueError, match="shape"):
         Memetic(MemeticConfig(fibers_per_face=3, population=8), initial=known[:, :2])
+
+
+def test_a_restart_starts_from_the_next_given_designs(axis_target):
+    """The designs handed in for restarts (a mask net's further decodes) lead the generation after each
+    restart, in order, and only then; a search without them never simulates them."""
+    exact = np.array([[[0, 4, 14, 4], [0, 10, 14, 10], [0, 0, 0, 0]], [[7, 0, 7, 14], [0, 0, 0, 0], [0, 0, 0, 0]]])
+    first = np.array([[[0, 1, 14, 1], [0, 0, 0, 0], [0, 0, 0, 0]], [[2, 0, 2, 14], [0, 0, 0, 0], [0, 0, 0, 0]]])
+    key = design_key(exact, 15)
+    evaluator = Evaluator(axis_target, TINY)
+    config = MemeticConfig(fibers_per_face=3, population=8, patience=1, lattice=0.0, seed=0)
+    later = np.stack([exact[None], exact[None]])  # the second restart's is simulated already: not again
+    runs = {}
+    for name, given in (("later", later), ("none", None)):
+        method = Memetic(config, initial=first, later=given)
+        state, memos = method.start(evaluator), []
+        while state.restarts[0] < 2:
+            memos.append((int(state.restarts[0]), key in state.memo[0], state.evaluations))
+            state = method.step(state, evaluator)
+        runs[name] = memos
+    # Before the first restart neither run has the exact design; the run given it has it at once after.
+    restarted = [i for i, (r, _, _) in enumerate(runs["later"]) if r == 1][0]
+    assert not any(known for r, known, _ in runs["later"][:restarted])
+    assert restarted + 1 < len(runs["later"]) and all(known for r, known, _ in runs["later"][restarted + 1:])
+    assert not any(known for _, known, _ in runs["none"])
+    assert all(e == 8 * (i + 1) for i, (_, _, e) in enumerate(runs["later"]))  # the budget stays exact
+    with pytest.raises(ValueError, match=r"restarts' designs must have shape \(r, j, 2, 3, 4\)"):
+        Memetic(config, later=exact)
+    with pytest.raises(ValueError, match="9 designs a restart do not fit a generation of 8"):
+        Memetic(config, later=np.stack([np.stack([exact] * 9)]))
+    with pytest.raises(ValueError, match="off the 15-voxel grid"):
+        Memetic(config, later=later + 20).start(evaluator)
 
 
 def test_known_designs_start_the_pool_and_cost_no_sheets(axis_target):
