@@ -573,7 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "quick budgets)")
     e.add_argument("--masks", type=Path,
                    help="memetic only: a mask net (masks_seed0.pt from fibersheet masks or train --imitation, for "
-                        "the same sheet and fibers a face) whose decodes of the target start every trial")
+                        "the same sheet and fibers a face) whose decodes of the target start every trial, and "
+                        "lead its first restarts")
     e.add_argument("--decodes", type=int,
                    help="with --masks: the decodes in the first generation (default half of it, at most 12)")
     e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "

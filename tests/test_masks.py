@@ -185,7 +185,7 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     report = tmp_path / "report.md"
     assert main(["report", str(out), "--out", str(report)]) == 0
     assert "population 8, 1 generation (of 8 planned; stopped at an exact match of the target), started from 4 " \
-           "decodes of a mask net" in report.read_text()
+           f"decodes of a mask net (and its first {RESTARTS} restarts from more)" in report.read_text()
     paper_run = {"search": {"method": "memetic", "population": 48, "generations": 50, "trials": 3,
                             "fibers_per_face": 5}, "spec": SheetSpec(), "target": "saddle",
                  "starts": {"decodes": 12, "masks": "m.pt"}}
@@ -273,7 +273,8 @@ def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned
     cell = out / "target" / "memetic-masks"
     digest = hashlib.sha256(net.read_bytes()).hexdigest()
     assert json.loads((cell / "config.json").read_text())["starts"] == {"masks": str(net.resolve()), "decodes": 12,
-                                                                         "seed": 0, "sha256": digest}
+                                                                         "seed": 0, "sha256": digest,
+                                                                         "restarts": RESTARTS}
     assert json.loads((out / "grid.json").read_text())["masks_sha256"] == digest
     assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
     capsys.readouterr()
