@@ -96,12 +96,15 @@ EXPLORE = 0.25
 # designs handed in to start from, which the first generation simulates whatever the screen says.
 MOVED, SWAPPED, COMBINED, GIVEN = 0, 1, 2, 3
 SURROGATES = ("plate", "learned", "blend")
+PATIENCE_ON = ("trial", "restart")  # whose best must improve: the trial's so far, or that since the last restart
 
 
 @dataclass(frozen=True, kw_only=True)
 class MemeticConfig(SearchConfig):
     """population: new sheets per generation per trial; generations: the initial one included; elites: the
-    pool's size; patience: generations without a new best before the pool restarts; polish: the share of
+    pool's size; patience: generations without a new best before the pool restarts; patience_on: whose best
+    counts, "trial" (the best so far, so a restart that does not soon beat it restarts again) or "restart"
+    (the best since the pool last started, so every start gets the whole patience); polish: the share of
     each generation spent on the best design's untried one-voxel neighbours; screen: candidates drawn per
     sheet simulated, of which a surrogate fitted to the trial's simulated sheets picks the ones to simulate
     (1: none, every drawn child is simulated); swap: the share of the candidates that are the best pool
@@ -136,6 +139,7 @@ class MemeticConfig(SearchConfig):
     generations: int = 50
     elites: int | None = None  # default: 6, or the population if it is smaller
     patience: int = 12
+    patience_on: str = "trial"
     polish: float = 0.25
     screen: int = 4
     swap: float = 0.5
@@ -158,6 +162,8 @@ class MemeticConfig(SearchConfig):
             raise ValueError(f"elites must be an integer in 1..population ({self.population}), got {self.elites!r}")
         if not isinstance(self.patience, int) or self.patience < 1:
             raise ValueError(f"patience must be a positive integer, got {self.patience!r}")
+        if self.patience_on not in PATIENCE_ON:
+            raise ValueError(f"patience_on must be one of {', '.join(PATIENCE_ON)}, got {self.patience_on!r}")
         if not 0 <= self.polish <= 1:
             raise ValueError(f"polish must be a fraction in [0, 1], got {self.polish!r}")
         if not isinstance(self.screen, int) or self.screen < 1:
@@ -246,6 +252,7 @@ class MemeticState:
     data: list | None = None  # per trial: the surrogate's (features float16 (m, p), disc heights float32 (m, q))
     changes: list | None = None  # per trial: the best design's simulated one-fiber ``Changes``, or None
     restarts: np.ndarray | None = None  # per trial: how often its pool started afresh (None: a run before them)
+    start_best: np.ndarray | None = None  # per trial: the least error since the pool last started
 
 
 class Memetic:
@@ -525,7 +532,8 @@ class Memetic:
                              np.zeros((T, 2, k, 4), np.int64), np.full(T, np.inf), np.zeros((T, n, n)),
                              np.zeros((T, m)), np.zeros((T, m)), np.zeros(T, np.int64),
                              trial_rngs(c.seed, T, c.first_trial), [],
-                             [{} for _ in range(T)], 0, restarts=np.zeros(T, np.int64))
+                             [{} for _ in range(T)], 0, restarts=np.zeros(T, np.int64),
+                             start_best=np.full(T, np.inf))
         if self.known is not None:
             self._take_known(state, evaluator)
         return state
@@ -737,17 +745,22 @@ class Memetic:
         keys = [design_key(g, state.pool_tops[t].shape[-1]) for g in state.pool[t]] + list(keys)
         keep = order[distinct([keys[i] for i in order], self.config.elites, self.config.niche)]
         best = int(np.argmin(errors))
-        if errors[best] < state.best_errors[t]:
+        improved = errors[best] < state.best_errors[t]
+        if improved:
             state.best_errors[t], state.best_genomes[t], state.best_tops[t] = errors[best], kids[best], tops[best]
-            state.stall[t] = 0
-        else:
-            state.stall[t] += 1
+        if state.start_best is not None:
+            if errors[best] < state.start_best[t]:
+                state.start_best[t] = errors[best]
+                improved |= self.config.patience_on == "restart"
+        state.stall[t] = 0 if improved else state.stall[t] + 1
         if state.stall[t] >= self.config.patience:
             # Start the pool afresh: the next generation is all fresh designs; the best stays in best_*.
             keep = keep[:0]
             state.stall[t] = 0
             if state.restarts is not None:
                 state.restarts[t] += 1
+            if state.start_best is not None:
+                state.start_best[t] = np.inf
             state.successes[t] = 0
             state.uses[t] = 0
         state.pool[t], state.pool_errors[t], state.pool_tops[t] = genomes[keep], errs[keep], tps[keep]

@@ -25,7 +25,7 @@ import numpy as np
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 # What a trial's state holds per trial (the rest, generation, evaluations and history, is the run's).
 PER_TRIAL = ("pool", "pool_errors", "pool_tops", "best_genomes", "best_errors", "best_tops", "successes", "uses",
-             "stall", "rngs", "memo", "data", "changes", "restarts")
+             "stall", "rngs", "memo", "data", "changes", "restarts", "start_best")
 
 
 @contextmanager

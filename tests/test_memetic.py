@@ -565,6 +565,26 @@ def test_a_restart_starts_from_the_next_given_designs(axis_target):
         Memetic(config, later=later + 20).start(evaluator)
 
 
+def test_patience_on_restart_gives_every_start_the_whole_patience(axis_target):
+    """patience_on="trial" restarts a pool that does not beat the trial's best within the patience, so with a
+    patience of one it restarts in consecutive generations; "restart" counts from the pool's own start, whose
+    first generation always improves on it, so it never does, and restarts less."""
+    evaluator = Evaluator(axis_target, TINY)
+    counts = {}
+    for on in ("trial", "restart"):
+        method = Memetic(MemeticConfig(fibers_per_face=3, population=8, patience=1, seed=0, patience_on=on))
+        state, seen = method.start(evaluator), []
+        for _ in range(12):
+            state = method.step(state, evaluator)
+            seen.append(int(state.restarts[0]))
+        steps = np.diff([0] + seen)
+        counts[on] = (seen[-1], bool(np.any(steps[1:] & steps[:-1])))
+    assert counts["trial"][1] and not counts["restart"][1]
+    assert counts["restart"][0] < counts["trial"][0]
+    with pytest.raises(ValueError, match="patience_on must be one of trial, restart"):
+        MemeticConfig(patience_on="pool")
+
+
 def test_known_designs_start_the_pool_and_cost_no_sheets(axis_target):
     """Designs whose shapes are known already (a library's) are in the pool, the memo and the surrogate's data
     before any sheet, so the first generation moves from them and never simulates them again."""
