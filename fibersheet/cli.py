@@ -155,7 +155,7 @@ def fibers_per_face(args, n: int) -> int:
 
 
 def cmd_evolve(args) -> int:
-    from optim.methods import generations_for, make_method, population_for
+    from optim.methods import MASKS_SEARCH, generations_for, make_method, population_for
     from optim.run import check_budget, evolve, run_estimate
 
     preset = QUICK if args.quick else PAPER
@@ -186,6 +186,8 @@ def cmd_evolve(args) -> int:
     extra = dict(swap=0.0, polish=0.5) if args.no_swaps else {}
     if args.shift is not None:
         extra["shift"] = args.shift
+    if args.masks is not None:
+        extra.update(MASKS_SEARCH)
     method = make_method(args.method, fibers_per_face=k, population=pick("population"),
                          generations=pick("generations"), trials=pick("trials"), seed=args.seed,
                          objectives=objectives, **extra)

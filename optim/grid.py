@@ -304,12 +304,13 @@ def _run(cell: Cell, settings: GridSettings, device: str, progress: bool, resume
               fibers_per_face=k, spec=settings.spec, relax=settings.relax, device=device, progress=progress,
               label=f"{cell.name} ppo", resume=True)
         return
-    from .methods import make_method
+    from .methods import MASKS_SEARCH, make_method
     from .run import evolve
 
     population, generations = search_size(cell.method, settings)
+    extra = MASKS_SEARCH if cell.method == "memetic-masks" else {}
     method = make_method(SEARCH.get(cell.method, cell.method), fibers_per_face=k, population=population,
-                         generations=generations, trials=cell.seeds, seed=0, first_trial=cell.first_seed)
+                         generations=generations, trials=cell.seeds, seed=0, first_trial=cell.first_seed, **extra)
     starts = mask_starts(settings, k, population) if cell.method == "memetic-masks" else None
     evolve(cell.folder, cell.target, method, settings.spec, settings.relax, device, resume=resume,
            budget=settings.budget * cell.seeds, progress=progress, label=cell.label, starts=starts)

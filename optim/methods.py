@@ -7,6 +7,12 @@ from .cmaes import CMAES, CMAConfig
 from .ga import GA, GAConfig
 from .memetic import Memetic, MemeticConfig
 
+# The memetic search started from a mask net (evolve --masks, compare's memetic-masks): its restarts are led by
+# the net's further decodes, and each start, the first or a restart, gets the whole patience on its own best,
+# so that a restart near the answer is worked on rather than cut when it does not soon beat the first start
+# (bench/NOTES.md, "Restarts from the net's decodes").
+MASKS_SEARCH = {"patience_on": "restart"}
+
 
 def paper_fibers(target: str) -> int:
     """Fibers a face the paper gives a target: 7 for its monkey saddle, 5 for every other."""

@@ -165,6 +165,8 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     assert json.loads((out / "status.json").read_text())["stopped"] == "exact"
     best = json.loads((out / "best.json").read_text())
     assert best["best_error"] < 1e-6 and best["evaluations"] == 8
+    # Each start, the first or a restart led by more decodes, gets the whole patience.
+    assert json.loads((out / "config.json").read_text())["search"]["patience_on"] == "restart"
     starts = json.loads((out / "config.json").read_text())["starts"]
     assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0,
                       "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest(), "restarts": RESTARTS}
@@ -194,6 +196,7 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     # Without the net the same 8 sheets do not find it.
     assert main([*base, "--budget", "8", "--out", str(tmp_path / "plain")]) == 0
     assert json.loads((tmp_path / "plain" / "best.json").read_text())["best_error"] > 0.01
+    assert json.loads((tmp_path / "plain" / "config.json").read_text())["search"]["patience_on"] == "trial"
     # A resume must name the same net and decodes.
     assert main([*base, "--masks", str(learned[1]), "--decodes", "2", "--budget", "64", "--out", str(out),
                  "--resume"]) == 2
@@ -277,6 +280,8 @@ def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned
                                                                          "restarts": RESTARTS}
     assert json.loads((out / "grid.json").read_text())["masks_sha256"] == digest
     assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
+    assert json.loads((cell / "config.json").read_text())["search"]["patience_on"] == "restart"
+    assert json.loads((out / "target" / "memetic" / "config.json").read_text())["search"]["patience_on"] == "trial"
     capsys.readouterr()
     # The folder keeps its net and decodes: a rerun with others is refused, and says which.
     assert main([*base, "--methods", "memetic,memetic-masks", "--masks", str(net), "--decodes", "4"]) == 2
