@@ -308,10 +308,11 @@ def _run(cell: Cell, settings: GridSettings, device: str, progress: bool, resume
     from .run import evolve
 
     population, generations = search_size(cell.method, settings)
-    extra = MASKS_SEARCH if cell.method == "memetic-masks" else {}
+    extra, starts = {}, None
+    if cell.method == "memetic-masks":
+        extra, starts = MASKS_SEARCH, mask_starts(settings, k, population)
     method = make_method(SEARCH.get(cell.method, cell.method), fibers_per_face=k, population=population,
                          generations=generations, trials=cell.seeds, seed=0, first_trial=cell.first_seed, **extra)
-    starts = mask_starts(settings, k, population) if cell.method == "memetic-masks" else None
     evolve(cell.folder, cell.target, method, settings.spec, settings.relax, device, resume=resume,
            budget=settings.budget * cell.seeds, progress=progress, label=cell.label, starts=starts)
 

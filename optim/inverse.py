@@ -171,18 +171,21 @@ class MaskStarts:
             raise ValueError(f"the restarts' decodes must be a count of restarts (0: none), got {self.restarts!r}")
 
     def __call__(self, target: np.ndarray) -> np.ndarray:
-        """int64 (count, 2, k, 4): the first generation's decodes."""
-        return self.designs(target)[0]
+        """int64 (count, 2, k, 4): the first generation's decodes alone."""
+        return self._decode(target, self.count)
+
+    def _decode(self, target: np.ndarray, count: int) -> np.ndarray:
+        target = np.asarray(target, np.float64)
+        disc = disc_mask(target.shape[-1])
+        return self.designer.designs(np.where(disc, target, np.nan), count, self.seed)
 
     def designs(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The first generation's decodes (count, 2, k, 4) and the restarts' (restarts, count, 2, k, 4), int64,
         from one seeded draw, whose first ``count`` are those of a start without restarts. The restarts get
         the draw's further designs that are new sheets, in order; a confident net decodes many alike, and
         the slots they leave repeat earlier ones, which the search skips as simulated (None: no new one)."""
-        target = np.asarray(target, np.float64)
-        n = target.shape[-1]
-        disc = disc_mask(n)
-        every = self.designer.designs(np.where(disc, target, np.nan), self.count * (1 + self.restarts), self.seed)
+        n = np.shape(target)[-1]
+        every = self._decode(target, self.count * (1 + self.restarts))
         first, seen, new = every[:self.count], set(), []
         for i, design in enumerate(every):
             key = design_key(design, n)
