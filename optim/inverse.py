@@ -149,6 +149,7 @@ class MaskStarts:
     count: int
     seed: int
     restarts: int = RESTARTS
+    polish: bool = False
 
     @cached_property
     def designer(self) -> MaskDesigner:
@@ -177,7 +178,7 @@ class MaskStarts:
     def _decode(self, target: np.ndarray, count: int) -> np.ndarray:
         target = np.asarray(target, np.float64)
         disc = disc_mask(target.shape[-1])
-        return self.designer.designs(np.where(disc, target, np.nan), count, self.seed)
+        return self.designer.designs(np.where(disc, target, np.nan), count, self.seed, self.polish)
 
     def designs(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The first generation's decodes (count, 2, k, 4) and the restarts' (restarts, count, 2, k, 4), int64,
@@ -199,4 +200,4 @@ class MaskStarts:
 
     def to_dict(self) -> dict:
         return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed,
-                "sha256": self.sha256, "restarts": self.restarts}
+                "sha256": self.sha256, "restarts": self.restarts, "polish": self.polish}

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.fibers import bresenham
+from sim.fibers import bresenham, fiber_mask
 from sim.grid import disc_mask
 from sim.metrics import plane_basis, remove_plane
 
@@ -37,6 +37,7 @@ SIGMA = 0.7  # voxels: the Gaussian the second derivatives are taken through
 THRESHOLDS = (0.5, 0.4, 0.6, 0.3, 0.7)  # the decodes tried first, in this order
 NOISE = 0.1  # the spread added to the maps for the further, varied decodes
 CATALOG_SIDE = 21  # grids up to this side get every fiber in the decode's catalog
+POLISH_REACH = 3  # voxels: how far a polish step moves an endpoint
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -333,11 +334,13 @@ def line_catalog(n: int):
     return np.array(fibers, np.int64), masks
 
 
-def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise: float = 0.0) -> np.ndarray:
+def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise: float = 0.0,
+           polish: bool = False) -> np.ndarray:
     """A genome (2, k, 4) from per-face probabilities (2, n * n): greedily, the catalog's line whose uncovered
     voxels hold the most probability above ``tau`` (with Gaussian ``noise`` on the map, for a varied decode).
     A face that gains from fewer than k lines gets inert fibers for the rest (or repeats its last line on
-    grids without an inert fiber, which adds no voxel)."""
+    grids without an inert fiber, which adds no voxel). With ``polish``, each face's lines are then moved
+    off the catalog's lattice to wherever they cover more of the map (``polish_face``)."""
     fibers, masks = catalog
     genome = np.zeros((2, k, 4), np.int64)
     for face in range(2):
@@ -351,7 +354,69 @@ def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise
                 break
             genome[face, f] = fibers[best]
             covered[masks.indices[masks.indptr[best]:masks.indptr[best + 1]]] = True
+        if polish:
+            genome[face] = polish_face(genome[face], q - tau, int(round(np.sqrt(len(q)))), inert)
     return genome
+
+
+@lru_cache(maxsize=65536)
+def _cells(fiber: tuple[int, int, int, int], n: int) -> np.ndarray:
+    return np.flatnonzero(fiber_mask(fiber, n))
+
+
+def line_moves(fiber: tuple[int, int, int, int], n: int, reach: int = POLISH_REACH) -> set:
+    """The fibers near ``fiber`` (x0, y0, x1, y1) on an n-voxel grid: drawn from its other end (a stepped
+    line's voxels depend on where it starts), one endpoint moved up to ``reach`` voxels either way on
+    each axis, the whole line slid as far, and either end taken up to ``reach`` voxels further along the
+    line or back (so a line can grow past a lattice point without turning)."""
+    x0, y0, x1, y1 = fiber
+    out = {(x1, y1, x0, y0)}
+    span = range(-reach, reach + 1)
+    for dx in span:
+        for dy in span:
+            out |= {(x0 + dx, y0 + dy, x1, y1), (x0, y0, x1 + dx, y1 + dy), (x0 + dx, y0 + dy, x1 + dx, y1 + dy)}
+    d = np.array([x1 - x0, y1 - y0], np.float64)
+    u = d / max(np.abs(d).max(), 1)
+    for s in span:
+        for t in span:
+            a, b = np.round(np.array([x0, y0]) - s * u), np.round(np.array([x1, y1]) + t * u)
+            out.add((int(a[0]), int(a[1]), int(b[0]), int(b[1])))
+    out.discard(fiber)
+    return {f for f in out if min(f) >= 0 and max(f) < n}
+
+
+def polish_face(face: np.ndarray, weight: np.ndarray, n: int, inert, rounds: int = 4) -> np.ndarray:
+    """A face's fibers (k, 4), each in turn moved (``line_moves``, step by step while it gains) to where the
+    voxels it alone covers hold the most ``weight`` (n * n: the map less the threshold), the others held;
+    at most ``rounds`` passes over the face. A fiber left with nothing to gain (the others now cover what
+    it did) becomes ``inert`` (where the grid has one); inert fibers stay so."""
+    face = face.copy()
+    cells = [_cells(tuple(int(v) for v in f), n) for f in face]
+    for _ in range(rounds):
+        changed = False
+        for i in range(len(face)):
+            if not len(cells[i]):
+                continue
+            others = np.zeros(n * n, bool)
+            for j in range(len(face)):
+                if j != i:
+                    others[cells[j]] = True
+            w = np.where(others, 0.0, weight)
+            best = tuple(int(v) for v in face[i])
+            gain = w[cells[i]].sum()
+            while True:
+                moves = sorted(line_moves(best, n))
+                gains = np.array([w[_cells(f, n)].sum() for f in moves])
+                if not len(moves) or gains.max() <= gain + 1e-12:
+                    break
+                best, gain = moves[int(np.argmax(gains))], float(gains.max())
+            if gain <= 0 and inert is not None:
+                best = tuple(int(v) for v in inert)
+            if best != tuple(int(v) for v in face[i]):
+                face[i], cells[i], changed = best, _cells(best, n), True
+        if not changed:
+            break
+    return face
 
 
 class MaskDesigner:
@@ -373,16 +438,17 @@ class MaskDesigner:
             out = th.sigmoid(self.net(feats(idx, th.zeros(len(targets), dtype=th.long))))
         return out.flatten(2).numpy().astype(np.float64)
 
-    def designs(self, target, count: int, seed: int) -> np.ndarray:
+    def designs(self, target, count: int, seed: int, polish: bool = False) -> np.ndarray:
         """int64 (count, 2, k, 4): the decodes at THRESHOLDS first (the first is the designer's one-shot
-        design), then noisy decodes (seeded) of the maps for the rest."""
+        design), then noisy decodes (seeded) of the maps for the rest; each polished (``decode``) if asked."""
         from .moves import inert_fiber
 
         if count < 1:
             return np.zeros((0, 2, self.k, 4), np.int64)
         prob = self.probabilities(np.asarray(target)[None])[0]
         catalog, inert = line_catalog(self.n), inert_fiber(self.n)
-        out = [decode(prob, self.k, catalog, tau, inert) for tau in THRESHOLDS[:count]]
+        out = [decode(prob, self.k, catalog, tau, inert, polish=polish) for tau in THRESHOLDS[:count]]
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(19,)))
-        out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE) for _ in range(count - len(out))]
+        out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE, polish)
+                for _ in range(count - len(out))]
         return np.stack(out)

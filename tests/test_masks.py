@@ -74,6 +74,40 @@ def test_the_catalog_holds_every_fiber_and_the_decode_recovers_a_design_from_its
     assert fiber_mask(got[1, 2], N).sum() == 0  # the face with two fibers gets an inert third
 
 
+def face_score(face, weight, n):
+    """What a decode maximises on one face: the weight of the voxels its fibers cover."""
+    covered = np.zeros(n * n, bool)
+    for f in face:
+        covered |= fiber_mask(f, n).ravel()
+    return weight[covered].sum()
+
+
+def test_the_polish_takes_a_decode_off_the_catalogs_lattice_and_never_covers_the_map_worse():
+    # On the paper's sheet the catalog's endpoints lie on a lattice 2.45 voxels apart: a fiber between
+    # other points comes out only nearly, and the polish finds it exactly.
+    n = 50
+    catalog, inert = line_catalog(n), inert_fiber(n)
+    for fiber in ((3, 7, 44, 30), (10, 13, 40, 22)):
+        prob = np.zeros((2, n * n))
+        prob[0] = fiber_mask(fiber, n).ravel()
+        plain = decode(prob, 3, catalog, 0.5, inert)
+        polished = decode(prob, 3, catalog, 0.5, inert, polish=True)
+        assert design_key(plain, n) != design_key(np.array([[fiber, inert, inert], [inert] * 3]), n)
+        np.testing.assert_array_equal(polished, [[fiber, inert, inert], [inert] * 3])  # the rest left inert
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        prob = rng.random((2, n * n)) ** 4  # scattered, like a net unsure of the design
+        plain = decode(prob, 5, catalog, 0.3, inert)
+        polished = decode(prob, 5, catalog, 0.3, inert, polish=True)
+        for face in range(2):
+            assert face_score(polished[face], prob[face] - 0.3, n) >= face_score(plain[face], prob[face] - 0.3, n)
+    # The catalog of a small grid holds every line, so there the decode of a design's maps is exact already.
+    genome = np.array([[[2, 4, 12, 4], [7, 1, 7, 13], [0, 0, 14, 14]], [[1, 9, 13, 9], [4, 2, 4, 12], [0, 0, 0, 0]]])
+    prob = canonical(genome[None], N)[1][0].any(axis=1).astype(float)
+    got = decode(prob, 3, line_catalog(N), 0.5, inert_fiber(N), polish=True)
+    assert design_key(got, N) == design_key(genome, N)
+
+
 @pytest.fixture(scope="module")
 def demos():
     """Two designs of 2 + 2 fibers and their simulated shapes."""
@@ -169,7 +203,8 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     assert json.loads((out / "config.json").read_text())["search"]["patience_on"] == "restart"
     starts = json.loads((out / "config.json").read_text())["starts"]
     assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0,
-                      "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest(), "restarts": RESTARTS}
+                      "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest(), "restarts": RESTARTS,
+                      "polish": False}
     # One draw gives the first generation's decodes, those of a start without restarts, and then the
     # restarts' further decodes: only new sheets, each at most once before the slots left repeat them.
     # A shape the net never saw, so that its noisy decodes differ (of its own shapes it decodes little else).
@@ -277,7 +312,7 @@ def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned
     digest = hashlib.sha256(net.read_bytes()).hexdigest()
     assert json.loads((cell / "config.json").read_text())["starts"] == {"masks": str(net.resolve()), "decodes": 12,
                                                                          "seed": 0, "sha256": digest,
-                                                                         "restarts": RESTARTS}
+                                                                         "restarts": RESTARTS, "polish": False}
     assert json.loads((out / "grid.json").read_text())["masks_sha256"] == digest
     assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
     assert json.loads((cell / "config.json").read_text())["search"]["patience_on"] == "restart"
