@@ -92,7 +92,7 @@ def main():
         offset = fields.pop("seed", 0)  # its seeds start here (the search's spread over seeds, same targets)
         decodes = fields.pop("decodes", args.decodes if args.masks else 0)  # and its own mask start (0: none)
         restarts = fields.pop("restarts", RESTARTS)  # with decodes leading that many restarts (0: none)
-        polish = fields.pop("polish", False)  # and the decodes polished off the catalog's lattice
+        polish = fields.pop("polish", None)  # and the decodes polished off the catalog's lattice (None: by n)
         if decodes and args.masks is None:
             raise SystemExit(f"error: variant {vname} asks for {decodes} decodes without --masks")
         starts = (nets.setdefault((decodes, restarts, polish), MaskStarts(args.masks, decodes, 0, restarts, polish))

@@ -28,7 +28,7 @@ import numpy as np
 from sim import RelaxConfig, SheetSpec
 from sim.grid import disc_mask
 
-from .masks import MaskConfig, MaskDesigner, load_masks
+from .masks import MaskConfig, MaskDesigner, load_masks, polish_default
 from .memetic import design_key
 from .run import RunError, write_json
 
@@ -149,7 +149,7 @@ class MaskStarts:
     count: int
     seed: int
     restarts: int = RESTARTS
-    polish: bool = False
+    polish: bool | None = None  # the decodes polished off the catalog's lattice (None: masks.polish_default)
 
     @cached_property
     def designer(self) -> MaskDesigner:
@@ -200,4 +200,5 @@ class MaskStarts:
 
     def to_dict(self) -> dict:
         return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed,
-                "sha256": self.sha256, "restarts": self.restarts, "polish": self.polish}
+                "sha256": self.sha256, "restarts": self.restarts,
+                "polish": polish_default(self.designer.n) if self.polish is None else self.polish}

@@ -38,6 +38,7 @@ THRESHOLDS = (0.5, 0.4, 0.6, 0.3, 0.7)  # the decodes tried first, in this order
 NOISE = 0.1  # the spread added to the maps for the further, varied decodes
 CATALOG_SIDE = 21  # grids up to this side get every fiber in the decode's catalog
 POLISH_REACH = 3  # voxels: how far a polish step moves an endpoint
+POLISH_SPACING = 2  # voxels: decodes are polished unless told where the catalog's lattice is this far apart
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -359,6 +360,14 @@ def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise
     return genome
 
 
+def polish_default(n: int) -> bool:
+    """Whether an n-voxel grid's decodes are polished unless told: where the catalog's lattice points are
+    POLISH_SPACING voxels apart or more (the paper's 50-voxel sheet: 2.45), so that the plain decode misses
+    the endpoints of most fibers. On finer lattices it loses little, and a blurry map's fragments polished
+    into longer lines made worse shapes (bench/NOTES.md, "The decode off the catalog's lattice")."""
+    return n > CATALOG_SIDE and (n - 1) / (CATALOG_SIDE - 1) >= POLISH_SPACING
+
+
 @lru_cache(maxsize=65536)
 def _cells(fiber: tuple[int, int, int, int], n: int) -> np.ndarray:
     return np.flatnonzero(fiber_mask(fiber, n))
@@ -438,11 +447,13 @@ class MaskDesigner:
             out = th.sigmoid(self.net(feats(idx, th.zeros(len(targets), dtype=th.long))))
         return out.flatten(2).numpy().astype(np.float64)
 
-    def designs(self, target, count: int, seed: int, polish: bool = False) -> np.ndarray:
+    def designs(self, target, count: int, seed: int, polish: bool | None = None) -> np.ndarray:
         """int64 (count, 2, k, 4): the decodes at THRESHOLDS first (the first is the designer's one-shot
-        design), then noisy decodes (seeded) of the maps for the rest; each polished (``decode``) if asked."""
+        design), then noisy decodes (seeded) of the maps for the rest; each polished (``decode``) if asked,
+        or by ``polish_default`` (None)."""
         from .moves import inert_fiber
 
+        polish = polish_default(self.n) if polish is None else polish
         if count < 1:
             return np.zeros((0, 2, self.k, 4), np.int64)
         prob = self.probabilities(np.asarray(target)[None])[0]

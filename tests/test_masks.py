@@ -13,7 +13,17 @@ import torch
 from optim.evaluate import genome_to_pattern
 from optim.imitation import canonical, symmetries
 from optim.inverse import RESTARTS, MaskStarts
-from optim.masks import Features, MaskConfig, decode, fields, line_catalog, load_masks, scales, train_masks
+from optim.masks import (
+    Features,
+    MaskConfig,
+    decode,
+    fields,
+    line_catalog,
+    load_masks,
+    polish_default,
+    scales,
+    train_masks,
+)
 from optim.memetic import design_key
 from optim.moves import inert_fiber
 from optim.policy import one_torch_thread
@@ -106,6 +116,30 @@ def test_the_polish_takes_a_decode_off_the_catalogs_lattice_and_never_covers_the
     prob = canonical(genome[None], N)[1][0].any(axis=1).astype(float)
     got = decode(prob, 3, line_catalog(N), 0.5, inert_fiber(N), polish=True)
     assert design_key(got, N) == design_key(genome, N)
+    # Unless told, only a coarse lattice's decodes are polished: the paper's sheet's, not the 25-voxel one's.
+    assert polish_default(50) and not polish_default(25) and not polish_default(N)
+
+
+def test_a_start_on_the_papers_sheet_polishes_its_decodes_unless_told(tmp_path):
+    # The wiring alone, so an untrained net on made-up shapes (simulating 50-voxel sheets costs seconds each).
+    n = 50
+    tops = smooth_tops(2, n)
+    genomes = np.array([[[[3, 7, 44, 30]] * 2, [[10, 13, 40, 22]] * 2]] * 2)
+    path = tmp_path / "masks_seed0.pt"
+    with one_torch_thread():
+        designer = train_masks(tops, genomes, MaskConfig(epochs=0, width=4, validation=0.0), seed=0,
+                               checkpoint=path, progress=False)
+    # The maps of one fiber off the catalog's lattice, as a sure net would give them.
+    sure = np.zeros((1, 2, n * n))
+    sure[0, 0] = fiber_mask((3, 7, 44, 30), n).ravel()
+    starts, plain = MaskStarts(path, 1, 0, restarts=0), MaskStarts(path, 1, 0, restarts=0, polish=False)
+    for s in (starts, plain, designer):
+        (s if s is designer else s.designer).probabilities = lambda targets: sure
+    assert starts.to_dict()["polish"] is True and plain.to_dict()["polish"] is False
+    assert starts(tops[0])[0, 0, 0].tolist() == [3, 7, 44, 30]
+    assert plain(tops[0])[0, 0, 0].tolist() != [3, 7, 44, 30]
+    np.testing.assert_array_equal(starts(tops[0]), designer.designs(tops[0], 1, 0, polish=True))
+    np.testing.assert_array_equal(plain(tops[0]), designer.designs(tops[0], 1, 0, polish=False))
 
 
 @pytest.fixture(scope="module")
