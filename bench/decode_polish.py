@@ -83,7 +83,7 @@ def main():
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "decode_polish.json").write_text(json.dumps({
         "masks": str(args.masks), "n": n, "k": k, "seed": args.seed, "decodes": args.decodes,
-        "device": result.device if hasattr(result, "device") else args.device, "decode_s": decode_s,
+        "device": args.device, "decode_s": decode_s,
         "arms": rows}, indent=1))
     print(f"{'decodes':<10} {'best of':>8} {'first':>8} {'median':>8} {'IoU':>6} {'oracle IoU':>11}")
     for name, row in rows.items():
