@@ -28,7 +28,7 @@ import numpy as np
 from sim import RelaxConfig, SheetSpec
 from sim.grid import disc_mask
 
-from .masks import MaskConfig, MaskDesigner, load_masks, polish_default
+from .masks import MaskConfig, MaskDesigner, fit_default, load_masks
 from .memetic import design_key
 from .run import RunError, write_json
 
@@ -149,7 +149,7 @@ class MaskStarts:
     count: int
     seed: int
     restarts: int = RESTARTS
-    polish: bool | None = None  # the decodes polished off the catalog's lattice (None: masks.polish_default)
+    fit_lines: bool | None = None  # the decodes fitted off the catalog's lattice (None: masks.fit_default)
 
     @cached_property
     def designer(self) -> MaskDesigner:
@@ -178,7 +178,7 @@ class MaskStarts:
     def _decode(self, target: np.ndarray, count: int) -> np.ndarray:
         target = np.asarray(target, np.float64)
         disc = disc_mask(target.shape[-1])
-        return self.designer.designs(np.where(disc, target, np.nan), count, self.seed, self.polish)
+        return self.designer.designs(np.where(disc, target, np.nan), count, self.seed, self.fit_lines)
 
     def designs(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The first generation's decodes (count, 2, k, 4) and the restarts' (restarts, count, 2, k, 4), int64,
@@ -201,4 +201,4 @@ class MaskStarts:
     def to_dict(self) -> dict:
         return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed,
                 "sha256": self.sha256, "restarts": self.restarts,
-                "polish": polish_default(self.designer.n) if self.polish is None else self.polish}
+                "fit_lines": fit_default(self.designer.n) if self.fit_lines is None else self.fit_lines}

@@ -37,8 +37,8 @@ SIGMA = 0.7  # voxels: the Gaussian the second derivatives are taken through
 THRESHOLDS = (0.5, 0.4, 0.6, 0.3, 0.7)  # the decodes tried first, in this order
 NOISE = 0.1  # the spread added to the maps for the further, varied decodes
 CATALOG_SIDE = 21  # grids up to this side get every fiber in the decode's catalog
-POLISH_REACH = 3  # voxels: how far a polish step moves an endpoint
-POLISH_SPACING = 2  # voxels: decodes are polished unless told where the catalog's lattice is this far apart
+FIT_REACH = 3  # voxels: how far a fit step moves an endpoint
+FIT_SPACING = 2  # voxels: decodes are fitted unless told where the catalog's lattice is this far apart
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -336,12 +336,12 @@ def line_catalog(n: int):
 
 
 def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise: float = 0.0,
-           polish: bool = False) -> np.ndarray:
+           fit: bool = False) -> np.ndarray:
     """A genome (2, k, 4) from per-face probabilities (2, n * n): greedily, the catalog's line whose uncovered
     voxels hold the most probability above ``tau`` (with Gaussian ``noise`` on the map, for a varied decode).
     A face that gains from fewer than k lines gets inert fibers for the rest (or repeats its last line on
-    grids without an inert fiber, which adds no voxel). With ``polish``, each face's lines are then moved
-    off the catalog's lattice to wherever they cover more of the map (``polish_face``)."""
+    grids without an inert fiber, which adds no voxel). With ``fit``, each face's lines are then moved
+    off the catalog's lattice to wherever they cover more of the map (``fit_face``)."""
     fibers, masks = catalog
     genome = np.zeros((2, k, 4), np.int64)
     for face in range(2):
@@ -355,17 +355,17 @@ def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise
                 break
             genome[face, f] = fibers[best]
             covered[masks.indices[masks.indptr[best]:masks.indptr[best + 1]]] = True
-        if polish:
-            genome[face] = polish_face(genome[face], q - tau, int(round(np.sqrt(len(q)))), inert)
+        if fit:
+            genome[face] = fit_face(genome[face], q - tau, int(round(np.sqrt(len(q)))), inert)
     return genome
 
 
-def polish_default(n: int) -> bool:
-    """Whether an n-voxel grid's decodes are polished unless told: where the catalog's lattice points are
-    POLISH_SPACING voxels apart or more (the paper's 50-voxel sheet: 2.45), so that the plain decode misses
-    the endpoints of most fibers. On finer lattices it loses little, and a blurry map's fragments polished
+def fit_default(n: int) -> bool:
+    """Whether an n-voxel grid's decodes are fitted unless told: where the catalog's lattice points are
+    FIT_SPACING voxels apart or more (the paper's 50-voxel sheet: 2.45), so that the plain decode misses
+    the endpoints of most fibers. On finer lattices it loses little, and a blurry map's fragments fitted
     into longer lines made worse shapes (bench/NOTES.md, "The decode off the catalog's lattice")."""
-    return n > CATALOG_SIDE and (n - 1) / (CATALOG_SIDE - 1) >= POLISH_SPACING
+    return n > CATALOG_SIDE and (n - 1) / (CATALOG_SIDE - 1) >= FIT_SPACING
 
 
 @lru_cache(maxsize=65536)
@@ -373,7 +373,7 @@ def _cells(fiber: tuple[int, int, int, int], n: int) -> np.ndarray:
     return np.flatnonzero(fiber_mask(fiber, n))
 
 
-def line_moves(fiber: tuple[int, int, int, int], n: int, reach: int = POLISH_REACH) -> set:
+def line_moves(fiber: tuple[int, int, int, int], n: int, reach: int = FIT_REACH) -> set:
     """The fibers near ``fiber`` (x0, y0, x1, y1) on an n-voxel grid: drawn from its other end (a stepped
     line's voxels depend on where it starts), one endpoint moved up to ``reach`` voxels either way on
     each axis, the whole line slid as far, and either end taken up to ``reach`` voxels further along the
@@ -394,7 +394,7 @@ def line_moves(fiber: tuple[int, int, int, int], n: int, reach: int = POLISH_REA
     return {f for f in out if min(f) >= 0 and max(f) < n}
 
 
-def polish_face(face: np.ndarray, weight: np.ndarray, n: int, inert, rounds: int = 4) -> np.ndarray:
+def fit_face(face: np.ndarray, weight: np.ndarray, n: int, inert, rounds: int = 4) -> np.ndarray:
     """A face's fibers (k, 4), each in turn moved (``line_moves``, step by step while it gains) to where the
     voxels it alone covers hold the most ``weight`` (n * n: the map less the threshold), the others held;
     at most ``rounds`` passes over the face. A fiber left with nothing to gain (the others now cover what
@@ -447,19 +447,19 @@ class MaskDesigner:
             out = th.sigmoid(self.net(feats(idx, th.zeros(len(targets), dtype=th.long))))
         return out.flatten(2).numpy().astype(np.float64)
 
-    def designs(self, target, count: int, seed: int, polish: bool | None = None) -> np.ndarray:
+    def designs(self, target, count: int, seed: int, fit: bool | None = None) -> np.ndarray:
         """int64 (count, 2, k, 4): the decodes at THRESHOLDS first (the first is the designer's one-shot
-        design), then noisy decodes (seeded) of the maps for the rest; each polished (``decode``) if asked,
-        or by ``polish_default`` (None)."""
+        design), then noisy decodes (seeded) of the maps for the rest; each fitted (``decode``) if asked,
+        or by ``fit_default`` (None)."""
         from .moves import inert_fiber
 
-        polish = polish_default(self.n) if polish is None else polish
+        fit = fit_default(self.n) if fit is None else fit
         if count < 1:
             return np.zeros((0, 2, self.k, 4), np.int64)
         prob = self.probabilities(np.asarray(target)[None])[0]
         catalog, inert = line_catalog(self.n), inert_fiber(self.n)
-        out = [decode(prob, self.k, catalog, tau, inert, polish=polish) for tau in THRESHOLDS[:count]]
+        out = [decode(prob, self.k, catalog, tau, inert, fit=fit) for tau in THRESHOLDS[:count]]
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(19,)))
-        out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE, polish)
+        out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE, fit)
                 for _ in range(count - len(out))]
         return np.stack(out)

@@ -18,9 +18,9 @@ from optim.masks import (
     MaskConfig,
     decode,
     fields,
+    fit_default,
     line_catalog,
     load_masks,
-    polish_default,
     scales,
     train_masks,
 )
@@ -94,30 +94,30 @@ def face_score(face, weight, n):
 
 def test_the_polish_takes_a_decode_off_the_catalogs_lattice_and_never_covers_the_map_worse():
     # On the paper's sheet the catalog's endpoints lie on a lattice 2.45 voxels apart: a fiber between
-    # other points comes out only nearly, and the polish finds it exactly.
+    # other points comes out only nearly, and the fit finds it exactly.
     n = 50
     catalog, inert = line_catalog(n), inert_fiber(n)
     for fiber in ((3, 7, 44, 30), (10, 13, 40, 22)):
         prob = np.zeros((2, n * n))
         prob[0] = fiber_mask(fiber, n).ravel()
         plain = decode(prob, 3, catalog, 0.5, inert)
-        polished = decode(prob, 3, catalog, 0.5, inert, polish=True)
+        fitted = decode(prob, 3, catalog, 0.5, inert, fit=True)
         assert design_key(plain, n) != design_key(np.array([[fiber, inert, inert], [inert] * 3]), n)
-        np.testing.assert_array_equal(polished, [[fiber, inert, inert], [inert] * 3])  # the rest left inert
+        np.testing.assert_array_equal(fitted, [[fiber, inert, inert], [inert] * 3])  # the rest left inert
     rng = np.random.default_rng(3)
     for _ in range(3):
         prob = rng.random((2, n * n)) ** 4  # scattered, like a net unsure of the design
         plain = decode(prob, 5, catalog, 0.3, inert)
-        polished = decode(prob, 5, catalog, 0.3, inert, polish=True)
+        fitted = decode(prob, 5, catalog, 0.3, inert, fit=True)
         for face in range(2):
-            assert face_score(polished[face], prob[face] - 0.3, n) >= face_score(plain[face], prob[face] - 0.3, n)
+            assert face_score(fitted[face], prob[face] - 0.3, n) >= face_score(plain[face], prob[face] - 0.3, n)
     # The catalog of a small grid holds every line, so there the decode of a design's maps is exact already.
     genome = np.array([[[2, 4, 12, 4], [7, 1, 7, 13], [0, 0, 14, 14]], [[1, 9, 13, 9], [4, 2, 4, 12], [0, 0, 0, 0]]])
     prob = canonical(genome[None], N)[1][0].any(axis=1).astype(float)
-    got = decode(prob, 3, line_catalog(N), 0.5, inert_fiber(N), polish=True)
+    got = decode(prob, 3, line_catalog(N), 0.5, inert_fiber(N), fit=True)
     assert design_key(got, N) == design_key(genome, N)
-    # Unless told, only a coarse lattice's decodes are polished: the paper's sheet's, not the 25-voxel one's.
-    assert polish_default(50) and not polish_default(25) and not polish_default(N)
+    # Unless told, only a coarse lattice's decodes are fitted: the paper's sheet's, not the 25-voxel one's.
+    assert fit_default(50) and not fit_default(25) and not fit_default(N)
 
 
 def test_a_start_on_the_papers_sheet_polishes_its_decodes_unless_told(tmp_path):
@@ -132,14 +132,14 @@ def test_a_start_on_the_papers_sheet_polishes_its_decodes_unless_told(tmp_path):
     # The maps of one fiber off the catalog's lattice, as a sure net would give them.
     sure = np.zeros((1, 2, n * n))
     sure[0, 0] = fiber_mask((3, 7, 44, 30), n).ravel()
-    starts, plain = MaskStarts(path, 1, 0, restarts=0), MaskStarts(path, 1, 0, restarts=0, polish=False)
+    starts, plain = MaskStarts(path, 1, 0, restarts=0), MaskStarts(path, 1, 0, restarts=0, fit_lines=False)
     for s in (starts, plain, designer):
         (s if s is designer else s.designer).probabilities = lambda targets: sure
-    assert starts.to_dict()["polish"] is True and plain.to_dict()["polish"] is False
+    assert starts.to_dict()["fit_lines"] is True and plain.to_dict()["fit_lines"] is False
     assert starts(tops[0])[0, 0, 0].tolist() == [3, 7, 44, 30]
     assert plain(tops[0])[0, 0, 0].tolist() != [3, 7, 44, 30]
-    np.testing.assert_array_equal(starts(tops[0]), designer.designs(tops[0], 1, 0, polish=True))
-    np.testing.assert_array_equal(plain(tops[0]), designer.designs(tops[0], 1, 0, polish=False))
+    np.testing.assert_array_equal(starts(tops[0]), designer.designs(tops[0], 1, 0, fit=True))
+    np.testing.assert_array_equal(plain(tops[0]), designer.designs(tops[0], 1, 0, fit=False))
 
 
 @pytest.fixture(scope="module")
@@ -238,7 +238,7 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     starts = json.loads((out / "config.json").read_text())["starts"]
     assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0,
                       "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest(), "restarts": RESTARTS,
-                      "polish": False}
+                      "fit_lines": False}
     # One draw gives the first generation's decodes, those of a start without restarts, and then the
     # restarts' further decodes: only new sheets, each at most once before the slots left repeat them.
     # A shape the net never saw, so that its noisy decodes differ (of its own shapes it decodes little else).
@@ -346,7 +346,7 @@ def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned
     digest = hashlib.sha256(net.read_bytes()).hexdigest()
     assert json.loads((cell / "config.json").read_text())["starts"] == {"masks": str(net.resolve()), "decodes": 12,
                                                                          "seed": 0, "sha256": digest,
-                                                                         "restarts": RESTARTS, "polish": False}
+                                                                         "restarts": RESTARTS, "fit_lines": False}
     assert json.loads((out / "grid.json").read_text())["masks_sha256"] == digest
     assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
     assert json.loads((cell / "config.json").read_text())["search"]["patience_on"] == "restart"

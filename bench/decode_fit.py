@@ -1,14 +1,14 @@
-"""The mask net's decodes with and without the polish (``optim.masks.polish_face``) on reachable targets.
+"""The mask net's decodes with and without the fit (``optim.masks.fit_face``) on reachable targets.
 
 On grids larger than ``masks.CATALOG_SIDE`` the decode's catalog holds only the lines between the points
 of a lattice (and the rows and columns), so a decode cannot name most fibers of the paper's uniform draw
-exactly; the polish moves each decoded line off the lattice to where it covers more of the net's map.
+exactly; the fit moves each decoded line off the lattice to where it covers more of the net's map.
 For each target (the settled shape of a random 5 + 5 design of the uniform draw, ``--seed``) this draws
 ``--decodes`` designs both ways (the same thresholds and noise), simulates them all in one batch and
-writes OUT/decode_polish.json: each decode's error (the literal Eq. 1) and its voxel overlap (IoU) with
+writes OUT/decode_fit.json: each decode's error (the literal Eq. 1) and its voxel overlap (IoU) with
 the design that made the target. Also the oracle: the true design's own fiber map decoded both ways.
 
-    python bench/decode_polish.py --masks /tmp/mk50/masks_seed0.pt --out OUT/polish --device cuda
+    python bench/decode_fit.py --masks /tmp/mk50/masks_seed0.pt --out OUT/fit --device cuda
 """
 
 from __future__ import annotations
@@ -61,14 +61,14 @@ def main():
     truth, tops = reachable_designs(args.targets, args.seed, k, spec, args.device)
     disc = disc_mask(n)
     t0 = time.perf_counter()
-    arms = {name: np.stack([designer.designs(np.where(disc, t, np.nan), args.decodes, 0, polish)
-                            for t in tops]) for name, polish in (("plain", False), ("polished", True))}
+    arms = {name: np.stack([designer.designs(np.where(disc, t, np.nan), args.decodes, 0, fit)
+                            for t in tops]) for name, fit in (("plain", False), ("fitted", True))}
     decode_s = time.perf_counter() - t0
     catalog, inert = line_catalog(n), inert_fiber(n)
     truth_maps = voxel_maps(truth, n)
-    oracle = {name: np.stack([decode(m.astype(np.float64), k, catalog, 0.5, inert, polish=polish) for m in truth_maps])
-              for name, polish in (("plain", False), ("polished", True))}
-    every = np.concatenate([arms["plain"].reshape(-1, 2, k, 4), arms["polished"].reshape(-1, 2, k, 4)])
+    oracle = {name: np.stack([decode(m.astype(np.float64), k, catalog, 0.5, inert, fit=fit) for m in truth_maps])
+              for name, fit in (("plain", False), ("fitted", True))}
+    every = np.concatenate([arms["plain"].reshape(-1, 2, k, 4), arms["fitted"].reshape(-1, 2, k, 4)])
     result = simulate([genome_to_pattern(g) for g in every], spec=spec, device=args.device)
     errors = np.array([simulation_error(result.top[i], tops[(i // args.decodes) % len(tops)])
                        for i in range(len(every))]).reshape(2, len(tops), args.decodes)
@@ -81,7 +81,7 @@ def main():
             "oracle_iou": [iou(voxel_maps(oracle[name][t][None], n)[0], truth_maps[t]) for t in range(len(tops))],
         }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "decode_polish.json").write_text(json.dumps({
+    (args.out / "decode_fit.json").write_text(json.dumps({
         "masks": str(args.masks), "n": n, "k": k, "seed": args.seed, "decodes": args.decodes,
         "device": args.device, "decode_s": decode_s,
         "arms": rows}, indent=1))
