@@ -92,7 +92,7 @@ def face_score(face, weight, n):
     return weight[covered].sum()
 
 
-def test_the_polish_takes_a_decode_off_the_catalogs_lattice_and_never_covers_the_map_worse():
+def test_the_fit_takes_a_decode_off_the_catalogs_lattice_and_never_covers_the_map_worse():
     # On the paper's sheet the catalog's endpoints lie on a lattice 2.45 voxels apart: a fiber between
     # other points comes out only nearly, and the fit finds it exactly.
     n = 50
@@ -120,7 +120,7 @@ def test_the_polish_takes_a_decode_off_the_catalogs_lattice_and_never_covers_the
     assert fit_default(50) and not fit_default(25) and not fit_default(N)
 
 
-def test_a_start_on_the_papers_sheet_polishes_its_decodes_unless_told(tmp_path):
+def test_a_start_on_the_papers_sheet_fits_its_decodes_unless_told(tmp_path):
     # The wiring alone, so an untrained net on made-up shapes (simulating 50-voxel sheets costs seconds each).
     n = 50
     tops = smooth_tops(2, n)
