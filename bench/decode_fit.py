@@ -1,12 +1,15 @@
-"""The mask net's decodes with and without the fit (``optim.masks.fit_face``) on reachable targets.
+"""The mask net's decodes with and without the fit (``optim.masks.fit_face``) and the symmetric maps, on
+reachable targets.
 
 On grids larger than ``masks.CATALOG_SIDE`` the decode's catalog holds only the lines between the points
 of a lattice (and the rows and columns), so a decode cannot name most fibers of the paper's uniform draw
-exactly; the fit moves each decoded line off the lattice to where it covers more of the net's map.
-For each target (the settled shape of a random 5 + 5 design of the uniform draw, ``--seed``) this draws
-``--decodes`` designs both ways (the same thresholds and noise), simulates them all in one batch and
-writes OUT/decode_fit.json: each decode's error (the literal Eq. 1) and its voxel overlap (IoU) with
-the design that made the target. Also the oracle: the true design's own fiber map decoded both ways.
+exactly; the fit moves each decoded line off the lattice to where it covers more of the net's map. The
+symmetric decodes read the mean of the net's maps of the target's 8 symmetric images, and each image's own
+(``MaskDesigner.designs(symmetric=)``). For each target (the settled shape of a random 5 + 5 design of the
+uniform draw, ``--seed``) this draws ``--decodes`` designs in each of the four ways (the same thresholds and
+noise), simulates them all in one batch and writes OUT/decode_fit.json: each decode's error (the literal
+Eq. 1) and its voxel overlap (IoU) with the design that made the target. Also the oracle: the true
+design's own fiber map decoded with and without the fit.
 
     python bench/decode_fit.py --masks /tmp/mk50/masks_seed0.pt --out OUT/fit --device cuda
 """
@@ -61,38 +64,41 @@ def main():
     truth, tops = reachable_designs(args.targets, args.seed, k, spec, args.device)
     disc = disc_mask(n)
     t0 = time.perf_counter()
-    arms = {name: np.stack([designer.designs(np.where(disc, t, np.nan), args.decodes, 0, fit)
-                            for t in tops]) for name, fit in (("plain", False), ("fitted", True))}
+    ways = {"plain": (False, False), "fitted": (True, False), "symmetric": (False, True),
+            "fitted-symmetric": (True, True)}
+    arms = {name: np.stack([designer.designs(np.where(disc, t, np.nan), args.decodes, 0, fit, symmetric)
+                            for t in tops]) for name, (fit, symmetric) in ways.items()}
     decode_s = time.perf_counter() - t0
     catalog, inert = line_catalog(n), inert_fiber(n)
     truth_maps = voxel_maps(truth, n)
-    oracle = {name: np.stack([decode(m.astype(np.float64), k, catalog, 0.5, inert, fit=fit) for m in truth_maps])
-              for name, fit in (("plain", False), ("fitted", True))}
-    every = np.concatenate([arms["plain"].reshape(-1, 2, k, 4), arms["fitted"].reshape(-1, 2, k, 4)])
+    oracle = {fit: np.stack([decode(m.astype(np.float64), k, catalog, 0.5, inert, fit=fit) for m in truth_maps])
+              for fit in (False, True)}
+    every = np.concatenate([a.reshape(-1, 2, k, 4) for a in arms.values()])
     result = simulate([genome_to_pattern(g) for g in every], spec=spec, device=args.device)
     errors = np.array([simulation_error(result.top[i], tops[(i // args.decodes) % len(tops)])
-                       for i in range(len(every))]).reshape(2, len(tops), args.decodes)
+                       for i in range(len(every))]).reshape(len(arms), len(tops), args.decodes)
     rows = {}
     for a, name in enumerate(arms):
         maps = voxel_maps(arms[name].reshape(-1, 2, k, 4), n).reshape(len(tops), args.decodes, 2, -1)
         rows[name] = {
             "errors": errors[a].tolist(),
             "iou": [[iou(maps[t, d], truth_maps[t]) for d in range(args.decodes)] for t in range(len(tops))],
-            "oracle_iou": [iou(voxel_maps(oracle[name][t][None], n)[0], truth_maps[t]) for t in range(len(tops))],
+            "oracle_iou": [iou(voxel_maps(oracle[ways[name][0]][t][None], n)[0], truth_maps[t])
+                           for t in range(len(tops))],
         }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "decode_fit.json").write_text(json.dumps({
         "masks": str(args.masks), "n": n, "k": k, "seed": args.seed, "decodes": args.decodes,
         "device": args.device, "decode_s": decode_s,
         "arms": rows}, indent=1))
-    print(f"{'decodes':<10} {'best of':>8} {'first':>8} {'median':>8} {'IoU':>6} {'oracle IoU':>11}")
+    print(f"{'decodes':<17} {'best of':>8} {'first':>8} {'median':>8} {'IoU':>6} {'oracle IoU':>11}")
     for name, row in rows.items():
         e = np.array(row["errors"])
-        print(f"{name:<10} {e.min(1).mean():8.2%} {e[:, 0].mean():8.2%} {np.median(e):8.2%} "
+        print(f"{name:<17} {e.min(1).mean():8.2%} {e[:, 0].mean():8.2%} {np.median(e):8.2%} "
               f"{np.mean(row['iou']):6.3f} {np.mean(row['oracle_iou']):11.3f}")
     for name, row in rows.items():
-        print(f"{name:<10} best per target: " + " ".join(f"{v:.2%}" for v in np.array(row["errors"]).min(1)))
-    print(f"decoding both arms: {decode_s:.1f} s, {len(tops)} targets")
+        print(f"{name:<17} best per target: " + " ".join(f"{v:.2%}" for v in np.array(row["errors"]).min(1)))
+    print(f"decoding every arm: {decode_s:.1f} s, {len(tops)} targets")
 
 
 if __name__ == "__main__":

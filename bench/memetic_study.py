@@ -83,7 +83,7 @@ def main():
         # One name with several fiber counts (monkey_saddle:7,monkey_saddle:10) gets the count in its label.
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
-    nets = {}  # (decodes, restarts, fit) -> MaskStarts, so that the net is read once
+    nets = {}  # (decodes, restarts, fit, symmetric) -> MaskStarts, so that the net is read once
     for vname, fields in variants.items():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
@@ -93,10 +93,11 @@ def main():
         decodes = fields.pop("decodes", args.decodes if args.masks else 0)  # and its own mask start (0: none)
         restarts = fields.pop("restarts", RESTARTS)  # with decodes leading that many restarts (0: none)
         fit = fields.pop("fit_lines", None)  # and the decodes fitted off the catalog's lattice (None: by n)
+        symmetric = fields.pop("symmetric", True)  # and decoded from the symmetric images' maps
         if decodes and args.masks is None:
             raise SystemExit(f"error: variant {vname} asks for {decodes} decodes without --masks")
-        starts = (nets.setdefault((decodes, restarts, fit), MaskStarts(args.masks, decodes, 0, restarts, fit))
-                  if decodes else None)
+        starts = (nets.setdefault((decodes, restarts, fit, symmetric), MaskStarts(
+            args.masks, decodes, 0, restarts, fit_lines=fit, symmetric=symmetric)) if decodes else None)
         for label, target, k, align, seed in targets:
             if not label.startswith(only) or seed >= seeds:
                 continue

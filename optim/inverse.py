@@ -150,6 +150,7 @@ class MaskStarts:
     seed: int
     restarts: int = RESTARTS
     fit_lines: bool | None = None  # the decodes fitted off the catalog's lattice (None: masks.fit_default)
+    symmetric: bool = True  # the decodes of the symmetric images' mean map and of each image's own
 
     @cached_property
     def designer(self) -> MaskDesigner:
@@ -178,7 +179,8 @@ class MaskStarts:
     def _decode(self, target: np.ndarray, count: int) -> np.ndarray:
         target = np.asarray(target, np.float64)
         disc = disc_mask(target.shape[-1])
-        return self.designer.designs(np.where(disc, target, np.nan), count, self.seed, self.fit_lines)
+        return self.designer.designs(np.where(disc, target, np.nan), count, self.seed, self.fit_lines,
+                                     self.symmetric)
 
     def designs(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The first generation's decodes (count, 2, k, 4) and the restarts' (restarts, count, 2, k, 4), int64,
@@ -201,4 +203,5 @@ class MaskStarts:
     def to_dict(self) -> dict:
         return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed,
                 "sha256": self.sha256, "restarts": self.restarts,
-                "fit_lines": fit_default(self.designer.n) if self.fit_lines is None else self.fit_lines}
+                "fit_lines": fit_default(self.designer.n) if self.fit_lines is None else self.fit_lines,
+                "symmetric": self.symmetric}

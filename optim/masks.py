@@ -9,6 +9,8 @@ It is trained by per-voxel cross-entropy on the same simulated random designs as
 seen in a random one of the grid's 8 symmetries. Fibers are decoded from the maps greedily: per face, the
 line of a catalog whose still uncovered voxels hold the most probability above a threshold, up to k; a few
 thresholds and noisy decodes give the varied designs that start a refinement (``optim.amortized.refine``).
+The map decoded is the mean of the net's maps of the target's 8 symmetric images, each mapped back, and
+each image's own map gives one more decode.
 
 The net is kept, with its optimizer and random stream after every epoch, in ``masks_seed{s}.pt`` beside the
 policy: the file is both the checkpoint a killed training resumes from and the designer ``design`` loads.
@@ -434,31 +436,50 @@ class MaskDesigner:
     def __init__(self, net, scale: tuple[float, float], n: int, k: int, info: dict):
         self.net, self.scale, self.n, self.k, self.info = net, scale, n, k, info
 
-    def probabilities(self, targets) -> np.ndarray:
-        """float (m, 2, n * n): each voxel's chance of a fiber, per face, for targets (m, n, n) metres."""
+    def maps(self, targets) -> np.ndarray:
+        """float (8, m, 2, n * n): each voxel's chance of a fiber, per face, for targets (m, n, n) metres, read
+        from each of the targets' 8 images under the grid's symmetries (``optim.imitation.symmetries``) and
+        mapped back onto the target's own grid; [0] is the target as given."""
         import torch as th
 
         targets = np.asarray(targets, np.float64)
         if targets.ndim != 3 or targets.shape[1:] != (self.n, self.n):
             raise ValueError(f"the mask net is for {self.n}x{self.n} targets, got shape {targets.shape[1:]}")
+        m = len(targets)
         feats = Features(fields(targets), self.scale, self.n, "cpu")
-        idx = th.arange(len(targets))
+        src = feats.src.numpy()
+        idx, sym = th.arange(m).repeat(8), th.arange(8).repeat_interleave(m)
         with th.no_grad():
-            out = th.sigmoid(self.net(feats(idx, th.zeros(len(targets), dtype=th.long))))
-        return out.flatten(2).numpy().astype(np.float64)
+            out = th.sigmoid(self.net(feats(idx, sym))).flatten(2).numpy().astype(np.float64)
+        out = out.reshape(8, m, 2, -1)
+        back = np.empty_like(out)
+        for s in range(8):  # the image's voxel v shows the target's voxel src[s, v]
+            back[s][..., src[s]] = out[s]
+        return back
 
-    def designs(self, target, count: int, seed: int, fit: bool | None = None) -> np.ndarray:
-        """int64 (count, 2, k, 4): the decodes at THRESHOLDS first (the first is the designer's one-shot
-        design), then noisy decodes (seeded) of the maps for the rest; each fitted (``decode``) if asked,
-        or by ``fit_default`` (None)."""
+    def probabilities(self, targets, symmetric: bool = True) -> np.ndarray:
+        """float (m, 2, n * n): each voxel's chance of a fiber, per face, for targets (m, n, n) metres: the mean
+        of the 8 symmetric images' maps (``maps``; the net saw every image in training, and its errors
+        differ between them), or with ``symmetric`` False the target's own map alone."""
+        maps = self.maps(targets)
+        return maps.mean(0) if symmetric else maps[0]
+
+    def designs(self, target, count: int, seed: int, fit: bool | None = None, symmetric: bool = True) -> np.ndarray:
+        """int64 (count, 2, k, 4): the decodes of the map (``probabilities``) at THRESHOLDS first (the first is
+        the designer's one-shot design); if ``symmetric``, then each of the 8 images' own maps decoded at
+        THRESHOLDS[0], designs that differ as wholes; then noisy decodes (seeded) of the map for the rest.
+        Each is fitted (``decode``) if asked, or by ``fit_default`` (None)."""
         from .moves import inert_fiber
 
         fit = fit_default(self.n) if fit is None else fit
         if count < 1:
             return np.zeros((0, 2, self.k, 4), np.int64)
-        prob = self.probabilities(np.asarray(target)[None])[0]
+        maps = self.maps(np.asarray(target)[None])[:, 0]
+        prob = maps.mean(0) if symmetric else maps[0]
         catalog, inert = line_catalog(self.n), inert_fiber(self.n)
         out = [decode(prob, self.k, catalog, tau, inert, fit=fit) for tau in THRESHOLDS[:count]]
+        if symmetric:
+            out += [decode(image, self.k, catalog, THRESHOLDS[0], inert, fit=fit) for image in maps[:count - len(out)]]
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(19,)))
         out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE, fit)
                 for _ in range(count - len(out))]

@@ -134,7 +134,7 @@ def test_a_start_on_the_papers_sheet_fits_its_decodes_unless_told(tmp_path):
     sure[0, 0] = fiber_mask((3, 7, 44, 30), n).ravel()
     starts, plain = MaskStarts(path, 1, 0, restarts=0), MaskStarts(path, 1, 0, restarts=0, fit_lines=False)
     for s in (starts, plain, designer):
-        (s if s is designer else s.designer).probabilities = lambda targets: sure
+        (s if s is designer else s.designer).maps = lambda targets: np.broadcast_to(sure, (8, *sure.shape))
     assert starts.to_dict()["fit_lines"] is True and plain.to_dict()["fit_lines"] is False
     assert starts(tops[0])[0, 0, 0].tolist() == [3, 7, 44, 30]
     assert plain(tops[0])[0, 0, 0].tolist() != [3, 7, 44, 30]
@@ -204,6 +204,28 @@ def test_the_net_resumes_exactly_from_its_checkpoint(demos, tmp_path):
     assert all(torch.equal(a[key], c[key]) for key in a)
 
 
+def test_the_map_is_the_mean_of_the_symmetric_images_maps_each_mapped_back(demos):
+    tops, genomes = demos
+    designer = train_masks(tops, genomes, MaskConfig(epochs=0, width=8), seed=3, progress=False)
+    src, _ = symmetries(N)
+    target = smooth_tops(1)[0]
+    maps, mean = designer.maps(target[None])[:, 0], designer.probabilities(target[None])[0]
+    np.testing.assert_allclose(mean, maps.mean(0))
+    np.testing.assert_array_equal(designer.probabilities(target[None], symmetric=False)[0], maps[0])
+    # An untrained net is not equivariant, so the 8 maps differ; each, taken to its image's grid, is the
+    # net's own map of that image, and the mean map of an image is the image of the mean map.
+    assert np.abs(maps - maps[0]).max() > 1e-4
+    for s in range(8):
+        image = target.ravel()[src[s]].reshape(N, N)
+        np.testing.assert_allclose(maps[s][:, src[s]], designer.maps(image[None])[0, 0], atol=1e-5)
+        np.testing.assert_allclose(designer.probabilities(image[None])[0], mean[:, src[s]], atol=1e-5)
+    # Past the thresholds' decodes come each image's own, designs that differ as wholes.
+    catalog, inert = line_catalog(N), inert_fiber(N)
+    got = designer.designs(target, 7, seed=0)
+    np.testing.assert_array_equal(got[5], decode(maps[0], 2, catalog, 0.5, inert))
+    np.testing.assert_array_equal(got[6], decode(maps[1], 2, catalog, 0.5, inert))
+
+
 def test_bad_mask_settings_and_targets_are_a_clear_error(demos):
     with pytest.raises(ValueError, match="mask epochs must be a non-negative integer"):
         MaskConfig(epochs=-1)
@@ -238,15 +260,16 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     starts = json.loads((out / "config.json").read_text())["starts"]
     assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0,
                       "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest(), "restarts": RESTARTS,
-                      "fit_lines": False}
+                      "fit_lines": False, "symmetric": True}
     # One draw gives the first generation's decodes, those of a start without restarts, and then the
     # restarts' further decodes: only new sheets, each at most once before the slots left repeat them.
     # A shape the net never saw, so that its noisy decodes differ (of its own shapes it decodes little else).
     mixed = 0.5 * (tops[0] + tops[1])
     first, later = MaskStarts(learned[1], 4, 0).designs(mixed)
     np.testing.assert_array_equal(first, MaskStarts(learned[1], 4, 0, restarts=0)(mixed))
-    # Of its own shape it decodes nothing new: no designs for the restarts, which start fresh.
-    assert MaskStarts(learned[1], 4, 0).designs(tops[1])[1] is None
+    # Of its own shape, from its own map, it decodes nothing new: no designs for the restarts, which start
+    # fresh. (The symmetric images' maps of a net trained on two shapes differ enough to name a new one.)
+    assert MaskStarts(learned[1], 4, 0, symmetric=False).designs(tops[1])[1] is None
     assert later.shape == (RESTARTS, 4, 2, 2, 4)
     keys = [design_key(g, 15) for g in later.reshape(-1, 2, 2, 4)]
     assert not {design_key(g, 15) for g in first} & set(keys)
@@ -346,7 +369,8 @@ def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned
     digest = hashlib.sha256(net.read_bytes()).hexdigest()
     assert json.loads((cell / "config.json").read_text())["starts"] == {"masks": str(net.resolve()), "decodes": 12,
                                                                          "seed": 0, "sha256": digest,
-                                                                         "restarts": RESTARTS, "fit_lines": False}
+                                                                         "restarts": RESTARTS, "fit_lines": False,
+                                                                             "symmetric": True}
     assert json.loads((out / "grid.json").read_text())["masks_sha256"] == digest
     assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
     assert json.loads((cell / "config.json").read_text())["search"]["patience_on"] == "restart"
