@@ -47,6 +47,31 @@ def reachable(count: int, seed: int, k: int, spec: SheetSpec, device: str) -> li
     return list(reachable_designs(count, seed, k, spec, device)[1])
 
 
+def decode_start(job) -> tuple:
+    """(initial, later) of one search's mask start (``MaskStarts.designs``); job: (search, MaskStarts
+    fields, target). Each worker process reads the net itself."""
+    _, fields, target = job
+    return MaskStarts(**fields).designs(target)
+
+
+def one_thread():
+    import torch
+
+    torch.set_num_threads(1)  # one decode a process: the processes share the cores
+
+
+def decode_all(pending: list, workers: int) -> list:
+    """The mask starts of ``pending``, in order, over ``workers`` processes (the fit's line search is Python,
+    about 0.2 s a design on the paper's sheet, so 48 designs a search add up)."""
+    if workers <= 1:
+        return [decode_start(job) for job in pending]
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=one_thread) as pool:
+        return list(pool.map(decode_start, pending))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
@@ -84,6 +109,7 @@ def main():
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
     nets = {}  # (decodes, restarts, fit, symmetric) -> MaskStarts, so that the net is read once
+    pending = []  # (search, MaskStarts fields, target): the mask starts still to decode
     for vname, fields in variants.items():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
@@ -108,11 +134,18 @@ def main():
                     starts.check(args.diameter, int(k), config.population)
                 except ValueError as exc:
                     raise SystemExit(f"error: {label}: {exc}") from None
-                initial, later = starts.designs(target)
+                pending.append((len(searches), {"path": args.masks, "count": decodes, "seed": 0,
+                                                "restarts": restarts, "fit_lines": fit, "symmetric": symmetric},
+                                target))
             searches.append({"variant": vname, "target": label, "seed": offset + seed, "config": config,
                              "decodes": decodes, "budget": budget, "top": target,
                              "align": None if align else "plane", "initial": initial,
                              "later": later, "restart_decodes": restarts if decodes else 0})
+    t_decode = time.perf_counter()
+    for (i, _, _), (initial, later) in zip(pending, decode_all(pending, worker_count(args.workers, len(pending)))):
+        searches[i]["initial"], searches[i]["later"] = initial, later
+    if pending:
+        print(f"decoded {len(pending)} mask starts in {time.perf_counter() - t_decode:.0f} s", flush=True)
     checkpoints = [int(b) for b in args.checkpoints.split(",")]
     groups = start_groups(searches, worker_count(args.workers, len(searches)), spec.diameter_voxels, args.run_length)
     t0 = time.perf_counter()
