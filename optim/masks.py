@@ -467,8 +467,10 @@ class MaskDesigner:
     def designs(self, target, count: int, seed: int, fit: bool | None = None, symmetric: bool = True) -> np.ndarray:
         """int64 (count, 2, k, 4): the decodes of the map (``probabilities``) at THRESHOLDS first (the first is
         the designer's one-shot design); if ``symmetric``, then each of the 8 images' own maps decoded at
-        THRESHOLDS[0], designs that differ as wholes; then noisy decodes (seeded) of the map for the rest.
-        Each is fitted (``decode``) if asked, or by ``fit_default`` (None)."""
+        each of the first three thresholds in turn, designs that differ as wholes (so the 12 designs after
+        a first generation of 12, which lead a search's first restart, are nearly as good as its own); then
+        noisy decodes (seeded) of the map for the rest. Each is fitted (``decode``) if asked, or by
+        ``fit_default`` (None)."""
         from .moves import inert_fiber
 
         fit = fit_default(self.n) if fit is None else fit
@@ -479,7 +481,8 @@ class MaskDesigner:
         catalog, inert = line_catalog(self.n), inert_fiber(self.n)
         out = [decode(prob, self.k, catalog, tau, inert, fit=fit) for tau in THRESHOLDS[:count]]
         if symmetric:
-            out += [decode(image, self.k, catalog, THRESHOLDS[0], inert, fit=fit) for image in maps[:count - len(out)]]
+            for tau in THRESHOLDS[:3]:
+                out += [decode(image, self.k, catalog, tau, inert, fit=fit) for image in maps[:count - len(out)]]
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(19,)))
         out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE, fit)
                 for _ in range(count - len(out))]

@@ -221,9 +221,12 @@ def test_the_map_is_the_mean_of_the_symmetric_images_maps_each_mapped_back(demos
         np.testing.assert_allclose(designer.probabilities(image[None])[0], mean[:, src[s]], atol=1e-5)
     # Past the thresholds' decodes come each image's own, designs that differ as wholes.
     catalog, inert = line_catalog(N), inert_fiber(N)
-    got = designer.designs(target, 7, seed=0)
+    got = designer.designs(target, 22, seed=0)
     np.testing.assert_array_equal(got[5], decode(maps[0], 2, catalog, 0.5, inert))
-    np.testing.assert_array_equal(got[6], decode(maps[1], 2, catalog, 0.5, inert))
+    np.testing.assert_array_equal(got[12], decode(maps[7], 2, catalog, 0.5, inert))
+    np.testing.assert_array_equal(got[13], decode(maps[0], 2, catalog, 0.4, inert))
+    np.testing.assert_array_equal(got[21], decode(maps[0], 2, catalog, 0.6, inert))
+    np.testing.assert_array_equal(designer.designs(target, 7, seed=0), got[:7])
 
 
 def test_bad_mask_settings_and_targets_are_a_clear_error(demos):
