@@ -10,7 +10,7 @@ seen in a random one of the grid's 8 symmetries. Fibers are decoded from the map
 line of a catalog whose still uncovered voxels hold the most probability above a threshold, up to k; a few
 thresholds and noisy decodes give the varied designs that start a refinement (``optim.amortized.refine``).
 The map decoded is the mean of the net's maps of the target's 8 symmetric images, each mapped back, and
-each image's own map gives one more decode.
+each image's own map gives more decodes, at a few thresholds.
 
 The net is kept, with its optimizer and random stream after every epoch, in ``masks_seed{s}.pt`` beside the
 policy: the file is both the checkpoint a killed training resumes from and the designer ``design`` loads.
