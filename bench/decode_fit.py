@@ -49,15 +49,20 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def decode_args(doc: str, seed: int) -> argparse.Namespace:
+    """The command line of a study of a mask net's decodes on reachable targets (``--seed``: their draw)."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--masks", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--targets", type=int, default=8)
-    ap.add_argument("--seed", type=int, default=2468, help="the reachable targets' draw")
+    ap.add_argument("--seed", type=int, default=seed, help="the reachable targets' draw")
     ap.add_argument("--decodes", type=int, default=12)
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+def main():
+    args = decode_args(__doc__, 2468)
     designer = read_masks(args.masks)
     n, k = designer.n, designer.k
     spec = SheetSpec(diameter_voxels=n)

@@ -18,6 +18,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -48,10 +49,10 @@ def reachable(count: int, seed: int, k: int, spec: SheetSpec, device: str) -> li
 
 
 def decode_start(job) -> tuple:
-    """(initial, later) of one search's mask start (``MaskStarts.designs``); job: (search, MaskStarts
-    fields, target). Each worker process reads the net itself."""
-    _, fields, target = job
-    return MaskStarts(**fields).designs(target)
+    """(initial, later) of one search's mask start (``MaskStarts.designs``); job: (search, MaskStarts,
+    target)."""
+    _, starts, target = job
+    return starts.designs(target)
 
 
 def one_thread():
@@ -68,8 +69,11 @@ def decode_all(pending: list, workers: int) -> list:
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
+    # A fresh MaskStarts a job, without the net it has read (a local class, so not picklable): each worker
+    # process reads the net itself.
+    jobs = [(i, replace(starts), target) for i, starts, target in pending]
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=one_thread) as pool:
-        return list(pool.map(decode_start, pending))
+        return list(pool.map(decode_start, jobs))
 
 
 def main():
@@ -109,7 +113,7 @@ def main():
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
     nets = {}  # (decodes, restarts, fit, symmetric) -> MaskStarts, so that the net is read once
-    pending = []  # (search, MaskStarts fields, target): the mask starts still to decode
+    pending = []  # (search, MaskStarts, target): the mask starts still to decode
     for vname, fields in variants.items():
         fields = dict(fields)
         only = fields.pop("only", "")  # a variant may run on the targets whose label starts with this only,
@@ -134,9 +138,7 @@ def main():
                     starts.check(args.diameter, int(k), config.population)
                 except ValueError as exc:
                     raise SystemExit(f"error: {label}: {exc}") from None
-                pending.append((len(searches), {"path": args.masks, "count": decodes, "seed": 0,
-                                                "restarts": restarts, "fit_lines": fit, "symmetric": symmetric},
-                                target))
+                pending.append((len(searches), starts, target))
             searches.append({"variant": vname, "target": label, "seed": offset + seed, "config": config,
                              "decodes": decodes, "budget": budget, "top": target,
                              "align": None if align else "plane", "initial": initial,

@@ -11,7 +11,6 @@ target and group. A restart that starts far behind the first start has fewer she
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -22,6 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from decode_fit import decode_args  # noqa: E402
 from memetic_study import reachable_designs  # noqa: E402
 
 from optim.evaluate import genome_to_pattern  # noqa: E402
@@ -33,14 +33,7 @@ GROUPS = 3  # the first generation and the first two restarts
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--masks", type=Path, required=True)
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--targets", type=int, default=8)
-    ap.add_argument("--seed", type=int, default=31337, help="the reachable targets' draw")
-    ap.add_argument("--decodes", type=int, default=12)
-    args = ap.parse_args()
+    args = decode_args(__doc__, 31337)
     starts = MaskStarts(args.masks, args.decodes, 0)
     n, k = starts.designer.n, starts.designer.k
     spec = SheetSpec(diameter_voxels=n)

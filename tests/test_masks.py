@@ -373,7 +373,7 @@ def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned
     assert json.loads((cell / "config.json").read_text())["starts"] == {"masks": str(net.resolve()), "decodes": 12,
                                                                          "seed": 0, "sha256": digest,
                                                                          "restarts": RESTARTS, "fit_lines": False,
-                                                                             "symmetric": True}
+                                                                         "symmetric": True}
     assert json.loads((out / "grid.json").read_text())["masks_sha256"] == digest
     assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
     assert json.loads((cell / "config.json").read_text())["search"]["patience_on"] == "restart"
