@@ -1,5 +1,5 @@
 """The mask net's decodes with and without the fit (``optim.masks.fit_face``) and the symmetric maps, on
-reachable targets.
+reachable targets; with ``--also``, of an ensemble of nets too.
 
 On grids larger than ``masks.CATALOG_SIDE`` the decode's catalog holds only the lines between the points
 of a lattice (and the rows and columns), so a decode cannot name most fibers of the paper's uniform draw
@@ -32,7 +32,7 @@ from memetic_study import reachable_designs  # noqa: E402
 from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.imitation import canonical  # noqa: E402
 from optim.inverse import read_masks  # noqa: E402
-from optim.masks import decode, line_catalog  # noqa: E402
+from optim.masks import decode, ensemble, line_catalog  # noqa: E402
 from optim.moves import inert_fiber  # noqa: E402
 from sim import SheetSpec, simulate  # noqa: E402
 from sim.grid import disc_mask  # noqa: E402
@@ -58,21 +58,27 @@ def decode_args(doc: str, seed: int) -> argparse.Namespace:
     ap.add_argument("--targets", type=int, default=8)
     ap.add_argument("--seed", type=int, default=seed, help="the reachable targets' draw")
     ap.add_argument("--decodes", type=int, default=12)
+    ap.add_argument("--also", type=Path, nargs="*", default=[],
+                    help="more mask nets for the sheet, read with --masks as one ensemble")
     return ap.parse_args()
 
 
 def main():
     args = decode_args(__doc__, 2468)
     designer = read_masks(args.masks)
+    together = ensemble([designer, *map(read_masks, args.also)])
     n, k = designer.n, designer.k
     spec = SheetSpec(diameter_voxels=n)
     truth, tops = reachable_designs(args.targets, args.seed, k, spec, args.device)
     disc = disc_mask(n)
     t0 = time.perf_counter()
-    ways = {"plain": (False, False), "fitted": (True, False), "symmetric": (False, True),
-            "fitted-symmetric": (True, True)}
-    arms = {name: np.stack([designer.designs(np.where(disc, t, np.nan), args.decodes, 0, fit, symmetric)
-                            for t in tops]) for name, (fit, symmetric) in ways.items()}
+    ways = {"plain": (False, False, designer), "fitted": (True, False, designer),
+            "symmetric": (False, True, designer), "fitted-symmetric": (True, True, designer)}
+    if args.also:
+        ways.update({"ensemble-symmetric": (False, True, together),
+                     "ensemble-fitted-sym": (True, True, together)})
+    arms = {name: np.stack([net.designs(np.where(disc, t, np.nan), args.decodes, 0, fit, symmetric)
+                            for t in tops]) for name, (fit, symmetric, net) in ways.items()}
     decode_s = time.perf_counter() - t0
     catalog, inert = line_catalog(n), inert_fiber(n)
     truth_maps = voxel_maps(truth, n)
@@ -93,8 +99,8 @@ def main():
         }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "decode_fit.json").write_text(json.dumps({
-        "masks": str(args.masks), "n": n, "k": k, "seed": args.seed, "decodes": args.decodes,
-        "device": args.device, "decode_s": decode_s,
+        "masks": str(args.masks), "also": [str(a) for a in args.also], "n": n, "k": k, "seed": args.seed,
+        "decodes": args.decodes, "device": args.device, "decode_s": decode_s,
         "arms": rows}, indent=1))
     print(f"{'decodes':<17} {'best of':>8} {'first':>8} {'median':>8} {'IoU':>6} {'oracle IoU':>11}")
     for name, row in rows.items():

@@ -94,6 +94,9 @@ def main():
                     help="bonds: the features' run length for every search (surrogate.RUN_LENGTH; 0: unweighted)")
     ap.add_argument("--masks", type=Path, help="a mask net (masks_seed{s}.pt, from train --imitation) whose decodes "
                                              "start the searches, --decodes of them in each first generation")
+    ap.add_argument("--also", type=Path, nargs="*", default=[],
+                    help="more mask nets for the sheet, read with --masks as one ensemble by a variant's "
+                         "\"ensemble\": true")
     ap.add_argument("--decodes", type=int, default=8,
                     help="the mask net's decodes a search starts from (a variant's own: \"decodes\"; 0: none)")
     ap.add_argument("--workers", type=int, default=-1,
@@ -112,7 +115,7 @@ def main():
         # One name with several fiber counts (monkey_saddle:7,monkey_saddle:10) gets the count in its label.
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
-    nets = {}  # (decodes, restarts, fit, symmetric) -> MaskStarts, so that the net is read once
+    nets = {}  # (decodes, restarts, fit, symmetric, ensemble) -> MaskStarts, so that the net is read once
     pending = []  # (search, MaskStarts, target): the mask starts still to decode
     for vname, fields in variants.items():
         fields = dict(fields)
@@ -124,10 +127,11 @@ def main():
         restarts = fields.pop("restarts", RESTARTS)  # with decodes leading that many restarts (0: none)
         fit = fields.pop("fit_lines", None)  # and the decodes fitted off the catalog's lattice (None: by n)
         symmetric = fields.pop("symmetric", True)  # and decoded from the symmetric images' maps
+        also = tuple(args.also) if fields.pop("ensemble", False) else ()  # of every net given, or the first
         if decodes and args.masks is None:
             raise SystemExit(f"error: variant {vname} asks for {decodes} decodes without --masks")
-        starts = (nets.setdefault((decodes, restarts, fit, symmetric), MaskStarts(
-            args.masks, decodes, 0, restarts, fit_lines=fit, symmetric=symmetric)) if decodes else None)
+        starts = (nets.setdefault((decodes, restarts, fit, symmetric, also), MaskStarts(
+            args.masks, decodes, 0, restarts, fit_lines=fit, symmetric=symmetric, also=also)) if decodes else None)
         for label, target, k, align, seed in targets:
             if not label.startswith(only) or seed >= seeds:
                 continue

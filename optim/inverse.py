@@ -28,7 +28,7 @@ import numpy as np
 from sim import RelaxConfig, SheetSpec
 from sim.grid import disc_mask
 
-from .masks import MaskConfig, MaskDesigner, fit_default, load_masks
+from .masks import MaskConfig, MaskDesigner, ensemble, fit_default, load_masks
 from .memetic import design_key
 from .run import RunError, write_json
 
@@ -151,10 +151,12 @@ class MaskStarts:
     restarts: int = RESTARTS
     fit_lines: bool | None = None  # the decodes fitted off the catalog's lattice (None: masks.fit_default)
     symmetric: bool = True  # the decodes of the symmetric images' mean map and of each image's own
+    also: tuple[Path, ...] = ()  # more nets for the sheet, read with the first as one ensemble
 
     @cached_property
     def designer(self) -> MaskDesigner:
-        return read_masks(self.path)  # read once, however many targets it starts
+        # read once, however many targets it starts
+        return ensemble([read_masks(p) for p in (self.path, *self.also)]) if self.also else read_masks(self.path)
 
     @cached_property
     def sha256(self) -> str:
@@ -204,4 +206,6 @@ class MaskStarts:
         return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed,
                 "sha256": self.sha256, "restarts": self.restarts,
                 "fit_lines": fit_default(self.designer.n) if self.fit_lines is None else self.fit_lines,
-                "symmetric": self.symmetric}
+                "symmetric": self.symmetric,
+                **({"also": [str(Path(p).resolve()) for p in self.also],
+                    "also_sha256": [file_sha256(p) for p in self.also]} if self.also else {})}

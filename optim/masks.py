@@ -307,6 +307,19 @@ def load_masks(path) -> MaskDesigner:
                          "config": saved["config"]})
 
 
+def ensemble(designers: list[MaskDesigner]) -> MaskDesigner:
+    """One designer that reads the maps of all of ``designers`` (nets for one sheet and fiber count, such as
+    ``fibersheet masks`` with other seeds), the first's info kept; raises ValueError on a mismatch."""
+    first = designers[0]
+    for other in designers[1:]:
+        if (other.n, other.k) != (first.n, first.k):
+            raise ValueError(f"mask nets for different sheets: {first.n} voxels and {first.k} fibers a face, "
+                             f"against {other.n} and {other.k}")
+    out = MaskDesigner(first.net, first.scale, first.n, first.k, {**first.info, "nets": len(designers)})
+    out.members = [m for d in designers for m in d.members]
+    return out
+
+
 @lru_cache(maxsize=4)
 def line_catalog(n: int):
     """(fibers int64 (F, 4), masks float32 scipy CSR (F, n * n)): one fiber for each distinct set of disc
@@ -431,42 +444,47 @@ def fit_face(face: np.ndarray, weight: np.ndarray, n: int, inert, rounds: int = 
 
 
 class MaskDesigner:
-    """A trained mask net with the input scale it was trained with, for an n-voxel sheet and k fibers a face."""
+    """A trained mask net with the input scale it was trained with, for an n-voxel sheet and k fibers a face;
+    or several such nets (``ensemble``), whose maps are read together."""
 
     def __init__(self, net, scale: tuple[float, float], n: int, k: int, info: dict):
         self.net, self.scale, self.n, self.k, self.info = net, scale, n, k, info
+        self.members = [(net, scale)]
 
     def maps(self, targets) -> np.ndarray:
-        """float (8, m, 2, n * n): each voxel's chance of a fiber, per face, for targets (m, n, n) metres, read
-        from each of the targets' 8 images under the grid's symmetries (``optim.imitation.symmetries``) and
-        mapped back onto the target's own grid; [0] is the target as given."""
+        """float (8 e, m, 2, n * n): each voxel's chance of a fiber, per face, for targets (m, n, n) metres, read
+        by each of the e nets from each of the targets' 8 images under the grid's symmetries
+        (``optim.imitation.symmetries``) and mapped back onto the target's own grid; image-major, so the
+        first e are the nets' maps of the target as given ([0]: the first net's)."""
         import torch as th
 
         targets = np.asarray(targets, np.float64)
         if targets.ndim != 3 or targets.shape[1:] != (self.n, self.n):
             raise ValueError(f"the mask net is for {self.n}x{self.n} targets, got shape {targets.shape[1:]}")
-        m = len(targets)
-        feats = Features(fields(targets), self.scale, self.n, "cpu")
-        src = feats.src.numpy()
+        m, e = len(targets), len(self.members)
         idx, sym = th.arange(m).repeat(8), th.arange(8).repeat_interleave(m)
-        with th.no_grad():
-            out = th.sigmoid(self.net(feats(idx, sym))).flatten(2).numpy().astype(np.float64)
-        out = out.reshape(8, m, 2, -1)
-        back = np.empty_like(out)
-        for s in range(8):  # the image's voxel v shows the target's voxel src[s, v]
-            back[s][..., src[s]] = out[s]
-        return back
+        back = np.empty((8, e, m, 2, self.n * self.n))
+        for j, (net, scale) in enumerate(self.members):
+            feats = Features(fields(targets), scale, self.n, "cpu")
+            src = feats.src.numpy()
+            with th.no_grad():
+                out = th.sigmoid(net(feats(idx, sym))).flatten(2).numpy().astype(np.float64)
+            out = out.reshape(8, m, 2, -1)
+            for s in range(8):  # the image's voxel v shows the target's voxel src[s, v]
+                back[s, j][..., src[s]] = out[s]
+        return back.reshape(8 * e, m, 2, -1)
 
     def probabilities(self, targets, symmetric: bool = True) -> np.ndarray:
         """float (m, 2, n * n): each voxel's chance of a fiber, per face, for targets (m, n, n) metres: the mean
-        of the 8 symmetric images' maps (``maps``; the net saw every image in training, and its errors
-        differ between them), or with ``symmetric`` False the target's own map alone."""
+        of the 8 symmetric images' maps of every net (``maps``; a net saw every image in training, and its
+        errors differ between them and from another net's), or with ``symmetric`` False the mean of the nets'
+        maps of the target as given."""
         maps = self.maps(targets)
-        return maps.mean(0) if symmetric else maps[0]
+        return maps.mean(0) if symmetric else maps[:len(self.members)].mean(0)
 
     def designs(self, target, count: int, seed: int, fit: bool | None = None, symmetric: bool = True) -> np.ndarray:
         """int64 (count, 2, k, 4): the decodes of the map (``probabilities``) at THRESHOLDS first (the first is
-        the designer's one-shot design); if ``symmetric``, then each of the 8 images' own maps decoded at
+        the designer's one-shot design); if ``symmetric``, then each net's 8 images' own maps decoded at
         each of the first three thresholds in turn, designs that differ as wholes (so the 12 designs after
         a first generation of 12, which lead a search's first restart, are nearly as good as its own); then
         noisy decodes (seeded) of the map for the rest. Each is fitted (``decode``) if asked, or by
@@ -477,7 +495,7 @@ class MaskDesigner:
         if count < 1:
             return np.zeros((0, 2, self.k, 4), np.int64)
         maps = self.maps(np.asarray(target)[None])[:, 0]
-        prob = maps.mean(0) if symmetric else maps[0]
+        prob = maps.mean(0) if symmetric else maps[:len(self.members)].mean(0)
         catalog, inert = line_catalog(self.n), inert_fiber(self.n)
         out = [decode(prob, self.k, catalog, tau, inert, fit=fit) for tau in THRESHOLDS[:count]]
         if symmetric:

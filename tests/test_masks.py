@@ -17,6 +17,7 @@ from optim.masks import (
     Features,
     MaskConfig,
     decode,
+    ensemble,
     fields,
     fit_default,
     line_catalog,
@@ -227,6 +228,30 @@ def test_the_map_is_the_mean_of_the_symmetric_images_maps_each_mapped_back(demos
     np.testing.assert_array_equal(got[13], decode(maps[0], 2, catalog, 0.4, inert))
     np.testing.assert_array_equal(got[21], decode(maps[0], 2, catalog, 0.6, inert))
     np.testing.assert_array_equal(designer.designs(target, 7, seed=0), got[:7])
+
+
+def test_an_ensemble_reads_every_nets_images_and_decodes_their_mean(demos):
+    tops, genomes = demos
+    a, b = (train_masks(tops, genomes, MaskConfig(epochs=0, width=8), seed=s, progress=False) for s in (3, 4))
+    target = smooth_tops(1, seed=2)
+    both = ensemble([a, b])
+    maps = both.maps(target)
+    # Image-major: the s-th image's map of each net in turn, so the first two are the nets' own maps.
+    for s in range(8):
+        np.testing.assert_allclose(maps[2 * s], a.maps(target)[s], atol=1e-6)
+        np.testing.assert_allclose(maps[2 * s + 1], b.maps(target)[s], atol=1e-6)
+    assert np.abs(maps[0] - maps[1]).max() > 1e-4  # two untrained nets of other seeds differ
+    np.testing.assert_allclose(both.probabilities(target), (a.probabilities(target) + b.probabilities(target)) / 2,
+                               atol=1e-6)
+    np.testing.assert_allclose(both.probabilities(target, symmetric=False), maps[:2].mean(0), atol=1e-6)
+    catalog, inert = line_catalog(N), inert_fiber(N)
+    got = both.designs(target[0], 8, seed=0)
+    np.testing.assert_array_equal(got[0], decode(maps.mean(0)[0], 2, catalog, 0.5, inert))
+    np.testing.assert_array_equal(got[6], decode(maps[1, 0], 2, catalog, 0.5, inert))  # the second net's own
+    np.testing.assert_array_equal(ensemble([a]).designs(target[0], 8, seed=0), a.designs(target[0], 8, seed=0))
+    other = train_masks(tops, genomes[:, :, :1], MaskConfig(epochs=0, width=8), seed=0, progress=False)
+    with pytest.raises(ValueError, match="mask nets for different sheets"):
+        ensemble([a, other])
 
 
 def test_bad_mask_settings_and_targets_are_a_clear_error(demos):
