@@ -127,7 +127,10 @@ def main():
         restarts = fields.pop("restarts", RESTARTS)  # with decodes leading that many restarts (0: none)
         fit = fields.pop("fit_lines", None)  # and the decodes fitted off the catalog's lattice (None: by n)
         symmetric = fields.pop("symmetric", True)  # and decoded from the symmetric images' maps
-        also = tuple(args.also) if fields.pop("ensemble", False) else ()  # of every net given, or the first
+        together = fields.pop("ensemble", False)  # and read from every net given, or the first alone
+        if together and not args.also:
+            raise SystemExit(f"error: variant {vname} asks for an ensemble without --also")
+        also = tuple(args.also) if together else ()
         if decodes and args.masks is None:
             raise SystemExit(f"error: variant {vname} asks for {decodes} decodes without --masks")
         starts = (nets.setdefault((decodes, restarts, fit, symmetric, also), MaskStarts(

@@ -230,9 +230,11 @@ def test_the_map_is_the_mean_of_the_symmetric_images_maps_each_mapped_back(demos
     np.testing.assert_array_equal(designer.designs(target, 7, seed=0), got[:7])
 
 
-def test_an_ensemble_reads_every_nets_images_and_decodes_their_mean(demos):
+def test_an_ensemble_reads_every_nets_images_and_decodes_their_mean(demos, tmp_path):
     tops, genomes = demos
-    a, b = (train_masks(tops, genomes, MaskConfig(epochs=0, width=8), seed=s, progress=False) for s in (3, 4))
+    paths = [tmp_path / f"masks_seed{s}.pt" for s in (3, 4)]
+    a, b = (train_masks(tops, genomes, MaskConfig(epochs=0, width=8), seed=s, checkpoint=path, progress=False)
+            for s, path in zip((3, 4), paths))
     target = smooth_tops(1, seed=2)
     both = ensemble([a, b])
     maps = both.maps(target)
@@ -249,6 +251,13 @@ def test_an_ensemble_reads_every_nets_images_and_decodes_their_mean(demos):
     np.testing.assert_array_equal(got[0], decode(maps.mean(0)[0], 2, catalog, 0.5, inert))
     np.testing.assert_array_equal(got[6], decode(maps[1, 0], 2, catalog, 0.5, inert))  # the second net's own
     np.testing.assert_array_equal(ensemble([a]).designs(target[0], 8, seed=0), a.designs(target[0], 8, seed=0))
+    # A search's start reads the nets from their files, and its record names every one.
+    starts = MaskStarts(paths[0], 8, 0, restarts=0, also=(paths[1],))
+    np.testing.assert_array_equal(starts(target[0]), got)
+    record = starts.to_dict()
+    assert record["also"] == [str(paths[1].resolve())]
+    assert record["also_sha256"] == [hashlib.sha256(paths[1].read_bytes()).hexdigest()]
+    assert "also" not in MaskStarts(paths[0], 8, 0).to_dict()
     other = train_masks(tops, genomes[:, :, :1], MaskConfig(epochs=0, width=8), seed=0, progress=False)
     with pytest.raises(ValueError, match="mask nets for different sheets"):
         ensemble([a, other])
