@@ -424,7 +424,7 @@ def main():
     ap.add_argument("--imitation", type=int, default=0,
                     help="train the kept configuration afresh, first imitating this many simulated random designs")
     ap.add_argument("--imitation-epochs", type=int, default=20)
-    ap.add_argument("--mask-epochs", type=int, default=30, help="with --imitation: the mask net's (0: none)")
+    ap.add_argument("--mask-epochs", type=int, help="with --imitation: the mask net's (default: by its steps; 0: none)")
     ap.add_argument("--mask-batch", type=int, default=32,
                     help="with --imitation: the mask net's demonstrations per step (32 suits a few thousand)")
     ap.add_argument("--workers", type=int, default=-1,

@@ -405,7 +405,9 @@ def cmd_masks(args) -> int:
     batch = args.batch if args.batch is not None else (32 if args.sheets < 10_000 else 128)
     config = MaskConfig(epochs=args.epochs, batch=batch, time_limit_s=args.time_limit)
     print(f"{args.sheets:,} random {k} + {k} designs on the {spec.diameter_voxels}-voxel sheet to simulate, "
-          f"{sheets_estimate(args.sheets, spec.diameter_voxels, device)}, then {args.epochs} epochs of the mask net")
+          f"{sheets_estimate(args.sheets, spec.diameter_voxels, device)}, then "
+          + (f"{args.epochs} epochs" if args.epochs is not None else "5,000 gradient steps (30 to 300 epochs)")
+          + " of the mask net")
     card = train_inverse(args.out, sheets=args.sheets, fibers_per_face=k, spec=spec, relax=relax_config(30_000),
                          config=config, seed=args.seed, device=device, resume=args.resume)
     print(f"{card['demonstrations']['kept']:,} demonstrations kept; {card['epochs']} epochs, validation loss "
@@ -679,10 +681,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="first imitate this many simulated random designs (each one's shape is a target it meets "
                          "exactly), then reinforcement learning; their sheets come on top of --budget (default 0)")
     tr.add_argument("--imitation-epochs", type=int, default=20, help="passes over the demonstrations (default 20)")
-    tr.add_argument("--mask-epochs", type=int, default=30,
-                    help="with --imitation: passes of the mask net over the same demonstrations (default 30; 0: no "
-                         "mask net); it predicts which voxels carry fibers, and design --refine starts from its "
-                         "decodes too")
+    tr.add_argument("--mask-epochs", type=int,
+                    help="with --imitation: passes of the mask net over the same demonstrations (default enough "
+                         "for 5,000 gradient steps, 30 to 300; 0: no mask net); it predicts which voxels carry "
+                         "fibers, and design --refine starts from its decodes too")
     tr.add_argument("--checkpoint-every", type=int, default=512,
                     help="sheets between checkpoints, rounded up to whole rollouts (default 512)")
     tr.add_argument("--eval-every", type=int, default=0,
@@ -730,7 +732,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="random designs to simulate as demonstrations (default 30,000: a few minutes on a GPU; "
                          "on a CPU a few thousand)")
     mk.add_argument("--fibers-per-face", type=int, help="fibers on each face of the random designs (default 5)")
-    mk.add_argument("--epochs", type=int, default=30, help="passes over the demonstrations (default 30)")
+    mk.add_argument("--epochs", type=int,
+                    help="passes over the demonstrations (default enough for 5,000 gradient steps, 30 to 300: "
+                         "about 90 for 2,000 sheets, 30 from 30,000 sheets at --batch 128)")
     mk.add_argument("--batch", type=int,
                     help="demonstrations per gradient step (default 32 under 10,000 sheets, 128 from there)")
     mk.add_argument("--time-limit", type=float, help="seconds of training after which no epoch starts (default none)")

@@ -18,6 +18,7 @@ policy: the file is both the checkpoint a killed training resumes from and the d
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -43,14 +44,19 @@ FIT_REACH = 3  # voxels: how far a fit step moves an endpoint
 FIT_SPACING = 2  # voxels: decodes are fitted unless told where the catalog's lattice is this far apart
 
 
+STEPS = 5000  # gradient steps of a training whose epochs are not given (NOTES, "The nets are under-trained")
+MIN_EPOCHS, MAX_EPOCHS = 30, 300  # so that a few thousand demonstrations do not train for an hour
+
+
 @dataclass(frozen=True, kw_only=True)
 class MaskConfig:
-    """epochs: passes over the demonstrations (0: no mask net); batch: demonstrations per gradient step
+    """epochs: passes over the demonstrations (0: no mask net; None: ``epochs_for`` the demonstrations, enough
+    for STEPS gradient steps, MIN_EPOCHS to MAX_EPOCHS); batch: demonstrations per gradient step
     (small: the net sits at the voxels' base rate for its first few hundred steps, so a few thousand
     demonstrations need many steps an epoch); width: channels of every convolution; validation: the share
     held back to measure the loss on; time_limit_s: as ``ImitationConfig``'s (None: all epochs)."""
 
-    epochs: int = 30
+    epochs: int | None = None
     batch: int = 32
     learning_rate: float = 1e-3
     width: int = 64
@@ -58,8 +64,9 @@ class MaskConfig:
     time_limit_s: float | None = None
 
     def __post_init__(self):
-        if not isinstance(self.epochs, int) or self.epochs < 0:
-            raise ValueError(f"mask epochs must be a non-negative integer (0: no mask net), got {self.epochs!r}")
+        if self.epochs is not None and (not isinstance(self.epochs, int) or self.epochs < 0):
+            raise ValueError(f"mask epochs must be a non-negative integer (0: no mask net) or None (by the "
+                             f"demonstrations), got {self.epochs!r}")
         for name in ("batch", "width"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"mask {name} must be a positive integer, got {getattr(self, name)!r}")
@@ -71,6 +78,13 @@ class MaskConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def epochs_for(self, train: int) -> int:
+        """The epochs a training on ``train`` demonstrations runs: ``epochs``, or (None) enough for STEPS
+        gradient steps of ``batch``, within MIN_EPOCHS and MAX_EPOCHS."""
+        if self.epochs is not None:
+            return self.epochs
+        return min(MAX_EPOCHS, max(MIN_EPOCHS, math.ceil(STEPS / max(math.ceil(train / self.batch), 1))))
 
 
 def mask_path(policy_path) -> Path:
@@ -247,9 +261,9 @@ def train_masks(tops: np.ndarray, genomes: np.ndarray, config: MaskConfig, *, se
         bce = th.nn.functional.binary_cross_entropy_with_logits(logits, y, reduction="none")
         return (bce * disc).sum() / (disc.sum() * 2 * len(idx))
 
-    clock = time.perf_counter()
-    with tqdm(total=config.epochs, initial=start, desc="mask net (epochs)", disable=not progress) as bar:
-        for epoch in range(start, config.epochs):
+    clock, epochs = time.perf_counter(), config.epochs_for(len(fit))
+    with tqdm(total=epochs, initial=start, desc="mask net (epochs)", disable=not progress) as bar:
+        for epoch in range(start, epochs):
             began = time.perf_counter()
             net.train()
             perm, total = rng.permutation(fit), 0.0
@@ -273,14 +287,14 @@ def train_masks(tops: np.ndarray, genomes: np.ndarray, config: MaskConfig, *, se
                 _save(checkpoint, net, opt, rng, history, epoch + 1, scale, n, k, config, m)
             bar.update(1)
             bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{v:.3f}", refresh=False)
-            if epoch + 1 < config.epochs and out_of_time(clock, time.perf_counter() - began, config.time_limit_s):
+            if epoch + 1 < epochs and out_of_time(clock, time.perf_counter() - began, config.time_limit_s):
                 break
     if checkpoint is not None and not Path(checkpoint).exists():  # 0 epochs: keep the untrained net all the same
         _save(checkpoint, net, opt, rng, history, 0, scale, n, k, config, m)
     return MaskDesigner(net.cpu().eval(), scale, n, k, {"epochs": history, "demonstrations": m,
                                                          "train": len(fit), "validation": len(val),
                                                          "config": config.to_dict(),
-                                                         "time_limited": len(history) < config.epochs})
+                                                         "time_limited": len(history) < epochs})
 
 
 def _save(path, net, opt, rng, history, epoch, scale, n, k, config, m):
