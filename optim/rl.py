@@ -261,7 +261,7 @@ def train(out, target="saddle", *, budget: int, seeds: int = 1, fibers_per_face:
             "diameter_voxels": spec.diameter_voxels, "sheet": spec.to_dict(), "budget": budget, "seeds": seeds,
             "first_seed": first_seed, "scoring": scoring(align), "rl": config.to_dict(), "relax": relax.to_dict(),
             "imitation": None if imitation is None else imitation.to_dict(),
-            "masks": None if imitation is None or masks is None or not masks.epochs else masks.to_dict(),
+            "masks": None if imitation is None or masks is None or masks.epochs == 0 else masks.to_dict(),
             "device": device}
     if resume and (out / "config.json").exists():
         saved = json.loads((out / "config.json").read_text())

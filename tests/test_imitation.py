@@ -23,7 +23,7 @@ from optim.amortized import (
 )
 from optim.evaluate import genome_to_pattern
 from optim.imitation import ImitationConfig, canonical, imitate, map_genomes, symmetries
-from optim.masks import MaskConfig
+from optim.masks import MAX_EPOCHS, MaskConfig
 from optim.policy import load_policy, one_torch_thread
 from optim.rl import RLConfig, train
 from sim import SheetSpec, simulate
@@ -188,6 +188,19 @@ def imitated(tmp_path_factory):
     run = tmp_path_factory.mktemp("imitated") / "run"
     train(run, "distribution", budget=8, spec=TINY, progress=False, **IMITATED)
     return run
+
+
+def test_train_imitation_trains_its_mask_net_by_steps_unless_told_its_epochs(tmp_path):
+    config = RLConfig(num_envs=4, checkpoint_every=8, pool_size=4, held_out_per_family=1)
+    imitation = ImitationConfig(sheets=8, epochs=1, min_relief=0.0)
+    train(tmp_path / "run", "distribution", budget=4, spec=TINY, progress=False, config=config,
+          imitation=imitation, masks=MaskConfig(width=4))
+    card = json.loads((tmp_path / "run" / "model_seed0.card.json").read_text())
+    # A few demonstrations give one step an epoch, so the training stops at the most epochs.
+    assert len(card["masks"]["epochs"]) == MAX_EPOCHS and (tmp_path / "run" / "masks_seed0.pt").exists()
+    train(tmp_path / "none", "distribution", budget=4, spec=TINY, progress=False, config=config,
+          imitation=imitation, masks=MaskConfig(epochs=0))
+    assert not (tmp_path / "none" / "masks_seed0.pt").exists()
 
 
 def test_train_imitates_before_reinforcement_learning(imitated, tmp_path):
