@@ -406,7 +406,7 @@ def cmd_masks(args) -> int:
     config = MaskConfig(epochs=args.epochs, batch=batch, time_limit_s=args.time_limit)
     print(f"{args.sheets:,} random {k} + {k} designs on the {spec.diameter_voxels}-voxel sheet to simulate, "
           f"{sheets_estimate(args.sheets, spec.diameter_voxels, device)}, then "
-          + (f"{args.epochs} epochs" if args.epochs is not None else "5,000 gradient steps (30 to 300 epochs)")
+          + (f"{args.epochs} epochs" if args.epochs is not None else "the epochs for 5,000 gradient steps (30 to 300)")
           + " of the mask net")
     card = train_inverse(args.out, sheets=args.sheets, fibers_per_face=k, spec=spec, relax=relax_config(30_000),
                          config=config, seed=args.seed, device=device, resume=args.resume)
