@@ -398,7 +398,7 @@ def cmd_train(args) -> int:
 
 def cmd_masks(args) -> int:
     from optim.inverse import train_inverse
-    from optim.masks import MaskConfig
+    from optim.masks import MAX_EPOCHS, MIN_EPOCHS, STEPS, MaskConfig
 
     spec, device = sheet_spec(args, 50), _device(args.device)
     k = fibers_per_face(args, spec.diameter_voxels)
@@ -406,7 +406,8 @@ def cmd_masks(args) -> int:
     config = MaskConfig(epochs=args.epochs, batch=batch, time_limit_s=args.time_limit)
     print(f"{args.sheets:,} random {k} + {k} designs on the {spec.diameter_voxels}-voxel sheet to simulate, "
           f"{sheets_estimate(args.sheets, spec.diameter_voxels, device)}, then "
-          + (f"{args.epochs} epochs" if args.epochs is not None else "the epochs for 5,000 gradient steps (30 to 300)")
+          + (f"{args.epochs} epochs" if args.epochs is not None
+             else f"the epochs for {STEPS:,} gradient steps ({MIN_EPOCHS} to {MAX_EPOCHS})")
           + " of the mask net")
     card = train_inverse(args.out, sheets=args.sheets, fibers_per_face=k, spec=spec, relax=relax_config(30_000),
                          config=config, seed=args.seed, device=device, resume=args.resume)

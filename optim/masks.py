@@ -45,7 +45,7 @@ FIT_SPACING = 2  # voxels: decodes are fitted unless told where the catalog's la
 
 
 STEPS = 5000  # gradient steps of a training whose epochs are not given (NOTES, "The nets are under-trained")
-MIN_EPOCHS, MAX_EPOCHS = 30, 300  # so that a few thousand demonstrations do not train for an hour
+MIN_EPOCHS, MAX_EPOCHS = 30, 300  # the most, so that a few hundred demonstrations do not train for an hour
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -477,9 +477,10 @@ class MaskDesigner:
             raise ValueError(f"the mask net is for {self.n}x{self.n} targets, got shape {targets.shape[1:]}")
         m, e = len(targets), len(self.members)
         idx, sym = th.arange(m).repeat(8), th.arange(8).repeat_interleave(m)
+        base = fields(targets)  # the same for every net; each scales it as it was trained to
         back = np.empty((8, e, m, 2, self.n * self.n))
         for j, (net, scale) in enumerate(self.members):
-            feats = Features(fields(targets), scale, self.n, "cpu")
+            feats = Features(base, scale, self.n, "cpu")
             src = feats.src.numpy()
             with th.no_grad():
                 out = th.sigmoid(net(feats(idx, sym))).flatten(2).numpy().astype(np.float64)
@@ -493,7 +494,10 @@ class MaskDesigner:
         of the 8 symmetric images' maps of every net (``maps``; a net saw every image in training, and its
         errors differ between them and from another net's), or with ``symmetric`` False the mean of the nets'
         maps of the target as given."""
-        maps = self.maps(targets)
+        return self._mean(self.maps(targets), symmetric)
+
+    def _mean(self, maps: np.ndarray, symmetric: bool) -> np.ndarray:
+        """The mean of ``maps`` (as ``maps`` gives them): of all, or of the nets' own maps alone."""
         return maps.mean(0) if symmetric else maps[:len(self.members)].mean(0)
 
     def designs(self, target, count: int, seed: int, fit: bool | None = None, symmetric: bool = True) -> np.ndarray:
@@ -509,7 +513,7 @@ class MaskDesigner:
         if count < 1:
             return np.zeros((0, 2, self.k, 4), np.int64)
         maps = self.maps(np.asarray(target)[None])[:, 0]
-        prob = maps.mean(0) if symmetric else maps[:len(self.members)].mean(0)
+        prob = self._mean(maps, symmetric)
         catalog, inert = line_catalog(self.n), inert_fiber(self.n)
         out = [decode(prob, self.k, catalog, tau, inert, fit=fit) for tau in THRESHOLDS[:count]]
         if symmetric:
