@@ -581,7 +581,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "the same sheet and fibers a face) whose decodes of the target start every trial, and "
                         "lead its first restarts")
     e.add_argument("--decodes", type=int,
-                   help="with --masks: the decodes in the first generation (default half of it, at most 12)")
+                   help="with --masks: the decodes in the first generation (default half of it, at most 24)")
     e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "
                                              "a trial past this many (default: no limit)")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")

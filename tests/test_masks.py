@@ -12,7 +12,7 @@ import torch
 
 from optim.evaluate import genome_to_pattern
 from optim.imitation import canonical, symmetries
-from optim.inverse import RESTARTS, MaskStarts
+from optim.inverse import RESTARTS, MaskStarts, default_decodes
 from optim.masks import (
     Features,
     MaskConfig,
@@ -269,6 +269,12 @@ def test_a_training_without_epochs_takes_its_steps_and_at_least_the_least_epochs
     assert MaskConfig(batch=128).epochs_for(28_500) == 30  # 223 steps an epoch reach the steps in 23
     assert MaskConfig().epochs_for(19) == 300  # a tiny set stops at the most epochs, not at 5,000 steps
     assert MaskConfig(epochs=5).epochs_for(10) == 5 and MaskConfig(epochs=0).epochs_for(10) == 0
+
+
+def test_the_default_decodes_are_half_the_first_generation_at_most_24():
+    # 8 of 16 at the quick settings and 24 of 48 on the paper's sheet (bench/NOTES.md); a larger generation
+    # keeps 24, so the host's decoding stays small beside the simulation.
+    assert [default_decodes(p) for p in (1, 2, 8, 16, 47, 48, 96, 400)] == [1, 1, 4, 8, 23, 24, 24, 24]
 
 
 def test_bad_mask_settings_and_targets_are_a_clear_error(demos):
