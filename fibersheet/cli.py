@@ -684,7 +684,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--imitation-epochs", type=int, default=20, help="passes over the demonstrations (default 20)")
     tr.add_argument("--mask-epochs", type=int,
                     help="with --imitation: passes of the mask net over the same demonstrations (default enough "
-                         "for 5,000 gradient steps, 30 to 300; 0: no mask net); it predicts which voxels carry "
+                         "for 10,000 gradient steps, 30 to 300; 0: no mask net); it predicts which voxels carry "
                          "fibers, and design --refine starts from its decodes too")
     tr.add_argument("--checkpoint-every", type=int, default=512,
                     help="sheets between checkpoints, rounded up to whole rollouts (default 512)")
@@ -734,8 +734,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "on a CPU a few thousand)")
     mk.add_argument("--fibers-per-face", type=int, help="fibers on each face of the random designs (default 5)")
     mk.add_argument("--epochs", type=int,
-                    help="passes over the demonstrations (default enough for 5,000 gradient steps, 30 to 300: "
-                         "about 90 for 2,000 sheets, 30 from 30,000 sheets at --batch 128)")
+                    help="passes over the demonstrations (default enough for 10,000 gradient steps, 30 to 300: "
+                         "about 190 for 2,000 sheets, 139 for 10,000 and 45 for 30,000 at --batch 128)")
     mk.add_argument("--batch", type=int,
                     help="demonstrations per gradient step (default 32 under 10,000 sheets, 128 from there)")
     mk.add_argument("--time-limit", type=float, help="seconds of training after which no epoch starts (default none)")

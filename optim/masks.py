@@ -44,7 +44,7 @@ FIT_REACH = 3  # voxels: how far a fit step moves an endpoint
 FIT_SPACING = 2  # voxels: decodes are fitted unless told where the catalog's lattice is this far apart
 
 
-STEPS = 5000  # gradient steps of a training whose epochs are not given (NOTES, "The nets are under-trained")
+STEPS = 10_000  # gradient steps of a training whose epochs are not given (NOTES, "Twice the training steps")
 MIN_EPOCHS, MAX_EPOCHS = 30, 300  # the most, so that a few hundred demonstrations do not train for an hour
 
 

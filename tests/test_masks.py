@@ -264,10 +264,11 @@ def test_an_ensemble_reads_every_nets_images_and_decodes_their_mean(demos, tmp_p
 
 
 def test_a_training_without_epochs_takes_its_steps_and_at_least_the_least_epochs():
-    assert MaskConfig().epochs_for(1645) == 97  # 52 steps an epoch: 2,000 sheets on the 25-voxel sheet
-    assert MaskConfig(batch=128).epochs_for(9151) == 70
-    assert MaskConfig(batch=128).epochs_for(28_500) == 30  # 223 steps an epoch reach the steps in 23
-    assert MaskConfig().epochs_for(19) == 300  # a tiny set stops at the most epochs, not at 5,000 steps
+    assert MaskConfig().epochs_for(1645) == 193  # 52 steps an epoch: 2,000 sheets on the 25-voxel sheet
+    assert MaskConfig(batch=128).epochs_for(9151) == 139  # 10,000 sheets on the paper's sheet
+    assert MaskConfig(batch=128).epochs_for(28_500) == 45
+    assert MaskConfig(batch=128).epochs_for(45_000) == 30  # 352 steps an epoch reach the steps in 29
+    assert MaskConfig().epochs_for(19) == 300  # a tiny set stops at the most epochs, not at 10,000 steps
     assert MaskConfig(epochs=5).epochs_for(10) == 5 and MaskConfig(epochs=0).epochs_for(10) == 0
 
 
