@@ -99,7 +99,7 @@ def _fixed(settings: dict) -> dict:
 def default_decodes(population: int) -> int:
     """The mask net's decodes in a first generation of ``population`` when none are asked for: half of it, at
     most 24 (measured: 8 of 16 on the 25-voxel sheet's quick settings, level with 4 and ahead of 12; 24 of 48
-    on the paper's sheet ahead of 12 with a net trained its 5,000 steps; bench/NOTES.md, "The mask net
+    on the paper's sheet ahead of 12 with a net trained 5,000 steps; bench/NOTES.md, "The mask net
     starting the search" and "A sharper net and twice the decodes"). The cap keeps the host's decoding, which
     the restarts repeat, small beside a generation's simulation."""
     return min(24, max(1, population // 2))
