@@ -14,12 +14,15 @@ fresh strategy from a new random mean, keeping its best so far.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import cma
 import numpy as np
 
 from .evaluate import Evaluator
 from .ga import SearchConfig, evaluate_new, finish_generation, kept_best, trial_rngs
+
+if TYPE_CHECKING:
+    import cma
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -85,6 +88,8 @@ class CMAES:
 
     def _strategy(self, randn: GeneratorNormal, n: int) -> cma.CMAEvolutionStrategy:
         """A fresh strategy from a uniform random mean, drawing from the trial's Generator."""
+        import cma  # here, not at the top: it takes about a second, which every command would pay
+
         c = self.config
         x0 = randn.rng.uniform(0, n - 1, size=8 * c.fibers_per_face)
         opts = {"bounds": [0, n - 1], "popsize": c.population, "seed": np.nan, "randn": randn,

@@ -17,15 +17,11 @@ from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from sim import RelaxConfig, SheetSpec
 
-from sim import RelaxConfig, SheetSpec  # noqa: E402
-
-from .grid import collect, is_complete, make_settings, open_grid, plan, run_cell  # noqa: E402
+from .grid import collect, is_complete, make_settings, open_grid, plan, run_cell
 
 
 @dataclass
@@ -156,6 +152,11 @@ def missing(cells, rows, failures) -> list[str]:
 
 
 def plot_target(path, name, method_curves, budget):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # here: it takes about a second, which a refused comparison need not pay
+
     grid = np.linspace(0, budget, 200)
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for k, (m, cur) in enumerate(method_curves.items()):

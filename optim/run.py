@@ -27,7 +27,6 @@ from sim.fibers import fiber_mask
 from sim.metrics import simulation_error
 from sim.targets import alignment_for, load_target, scoring
 
-from . import plots
 from .evaluate import Evaluator, genome_to_pattern
 from .tb import ScalarWriter
 
@@ -330,6 +329,8 @@ def write_results(out: Path, state, target_map, spec: SheetSpec, ga, method, ali
     tops = np.stack([b["top"] for b in best])
     np.savez_compressed(out / "best_heights.npz", target=target_map, heights=tops,
                         errors=np.array([d["error"] for d in designs]))
+    from . import plots  # matplotlib takes about a second to import, which a refused command need not pay
+
     titles = [f"trial {t} ({d['error']:.2%})" for t, d in enumerate(designs)]
     n = spec.diameter_voxels
     plots.fiber_layouts(out / "fibers.png", patterns, n, titles)
