@@ -421,6 +421,8 @@ def cmd_masks(args) -> int:
 def cmd_design(args) -> int:
     import json
 
+    if not Path(args.policy).exists():  # before torch's two seconds of import
+        raise ValueError(f"{args.policy}: no such policy file")
     from optim.amortized import (
         design,
         held_out_report,
