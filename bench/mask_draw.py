@@ -8,6 +8,7 @@ search on the reachable targets of ``memetic_study.py`` (the literal Eq. 1), bes
 one study per net, on the same targets and search seeds.
 
     python bench/mask_draw.py --out OUT [--diameter 25] [--sheets 2048] [--budget 240 --population 16]
+        [--draws uniform]   # one net alone (with mixed: the search from scratch too)
 
 Writes OUT/mask_draw.json (the nets' cards, each first generation's decodes alone, and the studies' means) and
 OUT/<draw>/memetic_study.json.
@@ -34,6 +35,7 @@ from optim.evaluate import Evaluator, genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
 from optim.imitation import demonstrations  # noqa: E402
 from optim.masks import MaskConfig, train_masks  # noqa: E402
+from optim.methods import MASKS_SEARCH  # noqa: E402
 from sim import RelaxConfig, SheetSpec  # noqa: E402
 from sim.grid import disc_mask  # noqa: E402
 
@@ -53,7 +55,7 @@ def main():
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--diameter", type=int, default=25)
     ap.add_argument("--sheets", type=int, default=2048, help="simulated demonstration sheets per net")
-    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--epochs", type=int, default=None, help="default: fibersheet masks' (by its gradient steps)")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--reachable", type=int, default=6)
     ap.add_argument("--reachable-seed", type=int, default=4242)
@@ -61,6 +63,7 @@ def main():
     ap.add_argument("--population", type=int, default=16)
     ap.add_argument("--decodes", type=int, default=8)
     ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--draws", default="mixed,uniform", help="the nets to train, comma-separated")
     args = ap.parse_args()
     spec, relax, k = SheetSpec(diameter_voxels=args.diameter), RelaxConfig(), 5
     args.out.mkdir(parents=True, exist_ok=True)
@@ -68,7 +71,10 @@ def main():
     disc = disc_mask(args.diameter)
     summary = {"settings": {key: (str(v) if isinstance(v, Path) else v) for key, v in vars(args).items()},
                "nets": {}}
-    for draw in ("mixed", "uniform"):
+    draws = args.draws.split(",")
+    if not draws or set(draws) - {"mixed", "uniform"}:
+        ap.error(f"--draws takes mixed and/or uniform, got {args.draws!r}")
+    for draw in draws:
         t0 = time.perf_counter()
         if draw == "mixed":
             tops, genomes = demonstrations(args.sheets, k, spec, relax, args.device, 0, progress=False)
@@ -86,7 +92,7 @@ def main():
                                  "decodes_alone": first, "decodes_alone_mean": float(np.mean(first))}
         print(f"{draw}: {len(tops)} kept, {t1 - t0:.0f} + {t2 - t1:.0f} s, best of {args.decodes} decodes "
               f"{np.mean(first):.2%}", flush=True)
-        variants = {draw: {"population": args.population}}
+        variants = {draw: {"population": args.population, **MASKS_SEARCH}}  # as evolve --masks searches
         if draw == "mixed":
             variants["scratch"] = {"population": args.population, "decodes": 0}
         subprocess.run([sys.executable, str(Path(__file__).with_name("memetic_study.py")), "--out",
@@ -102,7 +108,7 @@ def main():
             summary[name] = {"errors": errors, "mean": float(np.mean(errors))}
         (args.out / "mask_draw.json").write_text(json.dumps(summary, indent=1))
     print(f"{'start':<10} {'mean at ' + str(args.budget):>14}")
-    for name in ("scratch", "mixed", "uniform"):
+    for name in [d for d in ("scratch", "mixed", "uniform") if d in summary]:
         print(f"{name:<10} {summary[name]['mean']:14.2%}")
 
 
