@@ -115,7 +115,7 @@ def main():
         # One name with several fiber counts (monkey_saddle:7,monkey_saddle:10) gets the count in its label.
         label = f"{name}-k{k}" if names.count(name) > 1 else name
         targets += [(label, top, int(k), "literal", s) for s in range(args.named_seeds)]
-    nets = {}  # (decodes, restarts, fit, symmetric, ensemble) -> MaskStarts, so that the net is read once
+    nets = {}  # (decodes, restarts, fit, symmetric, ensemble, swaps) -> MaskStarts, so that the net is read once
     pending = []  # (search, MaskStarts, target): the mask starts still to decode
     for vname, fields in variants.items():
         fields = dict(fields)
@@ -128,13 +128,15 @@ def main():
         fit = fields.pop("fit_lines", None)  # and the decodes fitted off the catalog's lattice (None: by n)
         symmetric = fields.pop("symmetric", True)  # and decoded from the symmetric images' maps
         together = fields.pop("ensemble", False)  # and read from every net given, or the first alone
+        swaps = fields.pop("swaps", 0)  # and each fitted decode's fibers swapped (masks.swap_face; 0: not)
         if together and not args.also:
             raise SystemExit(f"error: variant {vname} asks for an ensemble without --also")
         also = tuple(args.also) if together else ()
         if decodes and args.masks is None:
             raise SystemExit(f"error: variant {vname} asks for {decodes} decodes without --masks")
-        starts = (nets.setdefault((decodes, restarts, fit, symmetric, also), MaskStarts(
-            args.masks, decodes, 0, restarts, fit_lines=fit, symmetric=symmetric, also=also)) if decodes else None)
+        starts = (nets.setdefault((decodes, restarts, fit, symmetric, also, swaps), MaskStarts(
+            args.masks, decodes, 0, restarts, fit_lines=fit, symmetric=symmetric, also=also, swaps=swaps))
+                  if decodes else None)
         for label, target, k, align, seed in targets:
             if not label.startswith(only) or seed >= seeds:
                 continue

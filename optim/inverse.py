@@ -154,6 +154,7 @@ class MaskStarts:
     fit_lines: bool | None = None  # the decodes fitted off the catalog's lattice (None: masks.fit_default)
     symmetric: bool = True  # the decodes of the symmetric images' mean map and of each image's own
     also: tuple[Path, ...] = ()  # more nets for the sheet, read with the first as one ensemble
+    swaps: int = 0  # catalog lines tried in each fitted fiber's place (masks.swap_face; 0: none)
 
     @cached_property
     def designer(self) -> MaskDesigner:
@@ -173,6 +174,8 @@ class MaskStarts:
             raise ValueError(f"--masks {self.path} places {designer.k} fibers a face, not {k}")
         if not isinstance(self.count, int) or not 1 <= self.count <= population:
             raise ValueError(f"--decodes must be 1 to the population ({population}), got {self.count!r}")
+        if not isinstance(self.swaps, int) or self.swaps < 0:
+            raise ValueError(f"the decodes' swaps must be a count of catalog lines (0: none), got {self.swaps!r}")
         if not isinstance(self.restarts, int) or self.restarts < 0:
             raise ValueError(f"the restarts' decodes must be a count of restarts (0: none), got {self.restarts!r}")
 
@@ -184,7 +187,7 @@ class MaskStarts:
         target = np.asarray(target, np.float64)
         disc = disc_mask(target.shape[-1])
         return self.designer.designs(np.where(disc, target, np.nan), count, self.seed, self.fit_lines,
-                                     self.symmetric)
+                                     self.symmetric, self.swaps)
 
     def designs(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The first generation's decodes (count, 2, k, 4) and the restarts' (restarts, count, 2, k, 4), int64,

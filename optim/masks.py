@@ -365,12 +365,13 @@ def line_catalog(n: int):
 
 
 def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise: float = 0.0,
-           fit: bool = False) -> np.ndarray:
+           fit: bool = False, swaps: int = 0) -> np.ndarray:
     """A genome (2, k, 4) from per-face probabilities (2, n * n): greedily, the catalog's line whose uncovered
     voxels hold the most probability above ``tau`` (with Gaussian ``noise`` on the map, for a varied decode).
     A face that gains from fewer than k lines gets inert fibers for the rest (or repeats its last line on
     grids without an inert fiber, which adds no voxel). With ``fit``, each face's lines are then moved
-    off the catalog's lattice to wherever they cover more of the map (``fit_face``)."""
+    off the catalog's lattice to wherever they cover more of the map (``fit_face``), and with ``swaps`` (a
+    count of catalog lines) each fitted fiber is then replaced where that covers more (``swap_face``)."""
     fibers, masks = catalog
     genome = np.zeros((2, k, 4), np.int64)
     for face in range(2):
@@ -386,6 +387,8 @@ def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise
             covered[masks.indices[masks.indptr[best]:masks.indptr[best + 1]]] = True
         if fit:
             genome[face] = fit_face(genome[face], q - tau, int(round(np.sqrt(len(q)))), inert)
+            if swaps:
+                genome[face] = swap_face(genome[face], q - tau, int(round(np.sqrt(len(q)))), catalog, swaps)
     return genome
 
 
@@ -423,6 +426,43 @@ def line_moves(fiber: tuple[int, int, int, int], n: int, reach: int = FIT_REACH)
     return {f for f in out if min(f) >= 0 and max(f) < n}
 
 
+def climb(fiber: tuple[int, int, int, int], weight: np.ndarray, n: int) -> tuple[tuple, float]:
+    """The fiber moved (``line_moves``) step by step while the ``weight`` (n * n) of its voxels grows, and
+    that weight."""
+    best, gain = fiber, float(weight[_cells(fiber, n)].sum())
+    while True:
+        moves = sorted(line_moves(best, n))
+        gains = np.array([weight[_cells(f, n)].sum() for f in moves])
+        if not len(moves) or gains.max() <= gain + 1e-12:
+            return best, gain
+        best, gain = moves[int(np.argmax(gains))], float(gains.max())
+
+
+def swap_face(face: np.ndarray, weight: np.ndarray, n: int, catalog, tries: int, rounds: int = 4) -> np.ndarray:
+    """A face's fibers (k, 4), each in turn replaced by the best, once climbed (``climb``), of the ``tries``
+    catalog lines that gain most on the voxels the others leave, where that covers more ``weight``; at most
+    ``rounds`` passes. The greedy decode and the fit's climb leave fibers split or joined across the true
+    ones even on a design's own exact map (bench/NOTES.md, "All 48 decodes, and a second search seed")."""
+    fibers, masks = catalog
+    face = face.copy()
+    for _ in range(rounds):
+        changed = False
+        for i in range(len(face)):
+            others = np.zeros(n * n, bool)
+            for j in range(len(face)):
+                if j != i:
+                    others[_cells(tuple(int(v) for v in face[j]), n)] = True
+            w = np.where(others, 0.0, weight)
+            current = float(w[_cells(tuple(int(v) for v in face[i]), n)].sum())
+            for c in np.argsort(-(masks @ w), kind="stable")[:tries]:
+                line, gain = climb(tuple(int(v) for v in fibers[c]), w, n)
+                if gain > current + 1e-9:
+                    face[i], current, changed = line, gain, True
+        if not changed:
+            break
+    return face
+
+
 def fit_face(face: np.ndarray, weight: np.ndarray, n: int, inert, rounds: int = 4) -> np.ndarray:
     """A face's fibers (k, 4), each in turn moved (``line_moves``, step by step while it gains) to where the
     voxels it alone covers hold the most ``weight`` (n * n: the map less the threshold), the others held;
@@ -439,15 +479,7 @@ def fit_face(face: np.ndarray, weight: np.ndarray, n: int, inert, rounds: int = 
             for j in range(len(face)):
                 if j != i:
                     others[cells[j]] = True
-            w = np.where(others, 0.0, weight)
-            best = tuple(int(v) for v in face[i])
-            gain = w[cells[i]].sum()
-            while True:
-                moves = sorted(line_moves(best, n))
-                gains = np.array([w[_cells(f, n)].sum() for f in moves])
-                if not len(moves) or gains.max() <= gain + 1e-12:
-                    break
-                best, gain = moves[int(np.argmax(gains))], float(gains.max())
+            best, gain = climb(tuple(int(v) for v in face[i]), np.where(others, 0.0, weight), n)
             if gain <= 0 and inert is not None:
                 best = tuple(int(v) for v in inert)
             if best != tuple(int(v) for v in face[i]):
@@ -500,13 +532,14 @@ class MaskDesigner:
         """The mean of ``maps`` (as ``maps`` gives them): of all, or of the nets' own maps alone."""
         return maps.mean(0) if symmetric else maps[:len(self.members)].mean(0)
 
-    def designs(self, target, count: int, seed: int, fit: bool | None = None, symmetric: bool = True) -> np.ndarray:
+    def designs(self, target, count: int, seed: int, fit: bool | None = None, symmetric: bool = True,
+                swaps: int = 0) -> np.ndarray:
         """int64 (count, 2, k, 4): the decodes of the map (``probabilities``) at THRESHOLDS first (the first is
         the designer's one-shot design); if ``symmetric``, then each net's 8 images' own maps decoded at
         each of the first three thresholds in turn, designs that differ as wholes (so the 12 designs after
         a first generation of 12, which lead a search's first restart, are nearly as good as its own); then
         noisy decodes (seeded) of the map for the rest. Each is fitted (``decode``) if asked, or by
-        ``fit_default`` (None)."""
+        ``fit_default`` (None), and a fitted one swapped with ``swaps`` catalog lines (0: not)."""
         from .moves import inert_fiber
 
         fit = fit_default(self.n) if fit is None else fit
@@ -515,11 +548,12 @@ class MaskDesigner:
         maps = self.maps(np.asarray(target)[None])[:, 0]
         prob = self._mean(maps, symmetric)
         catalog, inert = line_catalog(self.n), inert_fiber(self.n)
-        out = [decode(prob, self.k, catalog, tau, inert, fit=fit) for tau in THRESHOLDS[:count]]
+        out = [decode(prob, self.k, catalog, tau, inert, fit=fit, swaps=swaps) for tau in THRESHOLDS[:count]]
         if symmetric:
             for tau in THRESHOLDS[:3]:
-                out += [decode(image, self.k, catalog, tau, inert, fit=fit) for image in maps[:count - len(out)]]
+                out += [decode(image, self.k, catalog, tau, inert, fit=fit, swaps=swaps)
+                        for image in maps[:count - len(out)]]
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(19,)))
-        out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE, fit)
+        out += [decode(prob, self.k, catalog, THRESHOLDS[0], inert, rng, NOISE, fit, swaps)
                 for _ in range(count - len(out))]
         return np.stack(out)

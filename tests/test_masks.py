@@ -121,6 +121,28 @@ def test_the_fit_takes_a_decode_off_the_catalogs_lattice_and_never_covers_the_ma
     assert fit_default(50) and not fit_default(25) and not fit_default(N)
 
 
+def test_swaps_take_a_decode_of_a_designs_own_map_nearer_the_design_than_the_fit_does():
+    # From a design's exact map the greedy decode and the fit's climb still join or split fibers on the
+    # paper's sheet; the swaps replace such a fiber by a climbed catalog line wherever that covers more.
+    n, k = 50, 5
+    catalog, inert = line_catalog(n), inert_fiber(n)
+    genomes = np.random.default_rng(90210).integers(0, n, size=(4, 2, k, 4))  # the paper's uniform draw
+    maps = canonical(genomes, n)[1].any(axis=2)
+    overlap = {"fit": [], "swaps": []}
+    for truth in maps:
+        prob = truth.astype(float)
+        fitted = decode(prob, k, catalog, 0.5, inert, fit=True)
+        swapped = decode(prob, k, catalog, 0.5, inert, fit=True, swaps=8)
+        for face in range(2):
+            assert face_score(swapped[face], prob[face] - 0.5, n) >= face_score(fitted[face], prob[face] - 0.5, n)
+        for name, got in (("fit", fitted), ("swaps", swapped)):
+            cover = canonical(got[None], n)[1][0].any(axis=1)
+            overlap[name].append((cover & truth).sum() / (cover | truth).sum())
+    assert np.mean(overlap["swaps"]) > np.mean(overlap["fit"]) + 0.02, overlap
+    np.testing.assert_array_equal(decode(maps[0].astype(float), k, catalog, 0.5, inert, fit=True, swaps=0),
+                                  decode(maps[0].astype(float), k, catalog, 0.5, inert, fit=True))
+
+
 def test_a_start_on_the_papers_sheet_fits_its_decodes_unless_told(tmp_path):
     # The wiring alone, so an untrained net on made-up shapes (simulating 50-voxel sheets costs seconds each).
     n = 50
