@@ -60,6 +60,9 @@ def decode_args(doc: str, seed: int) -> argparse.Namespace:
     ap.add_argument("--decodes", type=int, default=12)
     ap.add_argument("--also", type=Path, nargs="*", default=[],
                     help="more mask nets for the sheet, read with --masks as one ensemble")
+    ap.add_argument("--swaps", type=int, default=0, help="catalog lines tried in each fitted fiber's place: adds "
+                    "the arm fitted-symmetric-swaps (optim.masks.swap_face)")
+    ap.add_argument("--arms", default="", help="the arms to run, comma-separated (default: all)")
     return ap.parse_args()
 
 
@@ -72,13 +75,20 @@ def main():
     truth, tops = reachable_designs(args.targets, args.seed, k, spec, args.device)
     disc = disc_mask(n)
     t0 = time.perf_counter()
-    ways = {"plain": (False, False, designer), "fitted": (True, False, designer),
-            "symmetric": (False, True, designer), "fitted-symmetric": (True, True, designer)}
+    ways = {"plain": (False, False, designer, 0), "fitted": (True, False, designer, 0),
+            "symmetric": (False, True, designer, 0), "fitted-symmetric": (True, True, designer, 0)}
     if args.also:
-        ways.update({"ensemble-symmetric": (False, True, together),
-                     "ensemble-fitted-sym": (True, True, together)})
-    arms = {name: np.stack([net.designs(np.where(disc, t, np.nan), args.decodes, 0, fit, symmetric)
-                            for t in tops]) for name, (fit, symmetric, net) in ways.items()}
+        ways.update({"ensemble-symmetric": (False, True, together, 0),
+                     "ensemble-fitted-sym": (True, True, together, 0)})
+    if args.swaps:
+        ways["fitted-symmetric-swaps"] = (True, True, designer, args.swaps)
+    if args.arms:
+        unknown = set(args.arms.split(",")) - set(ways)
+        if unknown:
+            raise SystemExit(f"error: unknown arm(s) {sorted(unknown)}; choose from {', '.join(ways)}")
+        ways = {name: way for name, way in ways.items() if name in args.arms.split(",")}
+    arms = {name: np.stack([net.designs(np.where(disc, t, np.nan), args.decodes, 0, fit, symmetric, swaps)
+                            for t in tops]) for name, (fit, symmetric, net, swaps) in ways.items()}
     decode_s = time.perf_counter() - t0
     catalog, inert = line_catalog(n), inert_fiber(n)
     truth_maps = voxel_maps(truth, n)
