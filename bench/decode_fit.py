@@ -83,10 +83,10 @@ def main():
     if args.swaps:
         ways["fitted-symmetric-swaps"] = (True, True, designer, args.swaps)
     if args.arms:
-        unknown = set(args.arms.split(",")) - set(ways)
-        if unknown:
-            raise SystemExit(f"error: unknown arm(s) {sorted(unknown)}; choose from {', '.join(ways)}")
-        ways = {name: way for name, way in ways.items() if name in args.arms.split(",")}
+        chosen = args.arms.split(",")
+        if set(chosen) - set(ways):
+            raise SystemExit(f"error: unknown arm(s) {sorted(set(chosen) - set(ways))}; choose from {', '.join(ways)}")
+        ways = {name: way for name, way in ways.items() if name in chosen}
     arms = {name: np.stack([net.designs(np.where(disc, t, np.nan), args.decodes, 0, fit, symmetric, swaps)
                             for t in tops]) for name, (fit, symmetric, net, swaps) in ways.items()}
     decode_s = time.perf_counter() - t0

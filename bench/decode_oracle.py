@@ -26,7 +26,7 @@ from decode_fit import iou, voxel_maps  # noqa: E402
 from memetic_study import reachable_designs  # noqa: E402
 
 from optim.evaluate import genome_to_pattern  # noqa: E402
-from optim.masks import decode, line_catalog  # noqa: E402
+from optim.masks import decode, line_catalog, swap_face  # noqa: E402
 from optim.moves import inert_fiber  # noqa: E402
 from sim import SheetSpec, simulate  # noqa: E402
 from sim.metrics import simulation_error  # noqa: E402
@@ -46,15 +46,16 @@ def main():
     truth, tops = reachable_designs(args.targets, args.seed, k, spec, args.device)
     catalog, inert = line_catalog(n), inert_fiber(n)
     maps = voxel_maps(truth, n)
-    arms = {"plain": [decode(m.astype(np.float64), k, catalog, 0.5, inert) for m in maps],
-            "fitted": [decode(m.astype(np.float64), k, catalog, 0.5, inert, fit=True) for m in maps]}
-    arms["fitted-swaps"] = [decode(m.astype(np.float64), k, catalog, 0.5, inert, fit=True, swaps=args.tries)
-                            for m in maps]
+    probs = maps.astype(np.float64)
+    arms = {"plain": [decode(p, k, catalog, 0.5, inert) for p in probs],
+            "fitted": [decode(p, k, catalog, 0.5, inert, fit=True) for p in probs]}
+    # decode(..., fit=True, swaps=) swaps the fitted decode's faces, so swap those rather than decode again
+    arms["fitted-swaps"] = [np.stack([swap_face(g[f], p[f] - 0.5, n, catalog, args.tries) for f in range(2)])
+                            for g, p in zip(arms["fitted"], probs)]
     every = np.concatenate([np.stack(a) for a in arms.values()])
     result = simulate([genome_to_pattern(g) for g in every], spec=spec, device=args.device)
-    rows = {}
+    m, rows = len(tops), {}
     for a, (name, genomes) in enumerate(arms.items()):
-        m = len(tops)
         rows[name] = {"errors": [simulation_error(result.top[a * m + t], tops[t]) for t in range(m)],
                       "iou": [iou(voxel_maps(g[None], n)[0], maps[t]) for t, g in enumerate(genomes)]}
     args.out.mkdir(parents=True, exist_ok=True)

@@ -72,7 +72,7 @@ def main():
     summary = {"settings": {key: (str(v) if isinstance(v, Path) else v) for key, v in vars(args).items()},
                "nets": {}}
     draws = args.draws.split(",")
-    if not draws or set(draws) - {"mixed", "uniform"}:
+    if set(draws) - {"mixed", "uniform"}:
         ap.error(f"--draws takes mixed and/or uniform, got {args.draws!r}")
     for draw in draws:
         t0 = time.perf_counter()

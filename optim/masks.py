@@ -386,9 +386,10 @@ def decode(prob: np.ndarray, k: int, catalog, tau: float, inert, rng=None, noise
             genome[face, f] = fibers[best]
             covered[masks.indices[masks.indptr[best]:masks.indptr[best + 1]]] = True
         if fit:
-            genome[face] = fit_face(genome[face], q - tau, int(round(np.sqrt(len(q)))), inert)
+            n = int(round(np.sqrt(len(q))))
+            genome[face] = fit_face(genome[face], q - tau, n, inert)
             if swaps:
-                genome[face] = swap_face(genome[face], q - tau, int(round(np.sqrt(len(q)))), catalog, swaps)
+                genome[face] = swap_face(genome[face], q - tau, n, catalog, swaps)
     return genome
 
 
@@ -438,6 +439,15 @@ def climb(fiber: tuple[int, int, int, int], weight: np.ndarray, n: int) -> tuple
         best, gain = moves[int(np.argmax(gains))], float(gains.max())
 
 
+def left_by_others(weight: np.ndarray, cells: list, i: int) -> np.ndarray:
+    """``weight`` (n * n) with the voxels of every fiber but the i-th (``cells``: each fiber's voxels) at 0."""
+    others = np.zeros(len(weight), bool)
+    for j, c in enumerate(cells):
+        if j != i:
+            others[c] = True
+    return np.where(others, 0.0, weight)
+
+
 def swap_face(face: np.ndarray, weight: np.ndarray, n: int, catalog, tries: int, rounds: int = 4) -> np.ndarray:
     """A face's fibers (k, 4), each in turn replaced by the best, once climbed (``climb``), of the ``tries``
     catalog lines that gain most on the voxels the others leave, where that covers more ``weight``; at most
@@ -445,19 +455,16 @@ def swap_face(face: np.ndarray, weight: np.ndarray, n: int, catalog, tries: int,
     ones even on a design's own exact map (bench/NOTES.md, "All 48 decodes, and a second search seed")."""
     fibers, masks = catalog
     face = face.copy()
+    cells = [_cells(tuple(int(v) for v in f), n) for f in face]
     for _ in range(rounds):
         changed = False
         for i in range(len(face)):
-            others = np.zeros(n * n, bool)
-            for j in range(len(face)):
-                if j != i:
-                    others[_cells(tuple(int(v) for v in face[j]), n)] = True
-            w = np.where(others, 0.0, weight)
-            current = float(w[_cells(tuple(int(v) for v in face[i]), n)].sum())
+            w = left_by_others(weight, cells, i)
+            current = float(w[cells[i]].sum())
             for c in np.argsort(-(masks @ w), kind="stable")[:tries]:
                 line, gain = climb(tuple(int(v) for v in fibers[c]), w, n)
                 if gain > current + 1e-9:
-                    face[i], current, changed = line, gain, True
+                    face[i], cells[i], current, changed = line, _cells(line, n), gain, True
         if not changed:
             break
     return face
@@ -475,11 +482,7 @@ def fit_face(face: np.ndarray, weight: np.ndarray, n: int, inert, rounds: int = 
         for i in range(len(face)):
             if not len(cells[i]):
                 continue
-            others = np.zeros(n * n, bool)
-            for j in range(len(face)):
-                if j != i:
-                    others[cells[j]] = True
-            best, gain = climb(tuple(int(v) for v in face[i]), np.where(others, 0.0, weight), n)
+            best, gain = climb(tuple(int(v) for v in face[i]), left_by_others(weight, cells, i), n)
             if gain <= 0 and inert is not None:
                 best = tuple(int(v) for v in inert)
             if best != tuple(int(v) for v in face[i]):
