@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.fibers import bresenham, fiber_mask
+from sim.fibers import bresenham
 from sim.grid import disc_mask
 from sim.metrics import plane_basis, remove_plane
 
@@ -401,9 +401,18 @@ def fit_default(n: int) -> bool:
     return n > CATALOG_SIDE and (n - 1) / (CATALOG_SIDE - 1) >= FIT_SPACING
 
 
+@lru_cache(maxsize=16)
+def _flat_disc(n: int) -> np.ndarray:
+    return disc_mask(n).ravel()
+
+
 @lru_cache(maxsize=65536)
 def _cells(fiber: tuple[int, int, int, int], n: int) -> np.ndarray:
-    return np.flatnonzero(fiber_mask(fiber, n))
+    # fiber_mask's voxels, sorted, without an n x n image per line: the fit and the swaps climb through
+    # tens of thousands of lines a decode, nearly all new
+    disc = _flat_disc(n)
+    cells = sorted(c for c in (x * n + y for x, y in bresenham(*fiber)) if disc[c])
+    return np.array(cells, np.int64)
 
 
 def line_moves(fiber: tuple[int, int, int, int], n: int, reach: int = FIT_REACH) -> set:
@@ -448,6 +457,17 @@ def left_by_others(weight: np.ndarray, cells: list, i: int) -> np.ndarray:
     return np.where(others, 0.0, weight)
 
 
+def highest(scores: np.ndarray, count: int) -> np.ndarray:
+    """The indices of the ``count`` highest ``scores``, highest first, ties in index order: the head of a
+    stable argsort of -scores, without sorting the whole catalog."""
+    if count >= len(scores):
+        return np.argsort(-scores, kind="stable")
+    cut = np.partition(scores, len(scores) - count)[len(scores) - count]
+    above, tied = np.flatnonzero(scores > cut), np.flatnonzero(scores == cut)
+    chosen = np.concatenate([above, tied[:count - len(above)]])
+    return chosen[np.argsort(-scores[chosen], kind="stable")]
+
+
 def swap_face(face: np.ndarray, weight: np.ndarray, n: int, catalog, tries: int, rounds: int = 4) -> np.ndarray:
     """A face's fibers (k, 4), each in turn replaced by the best, once climbed (``climb``), of the ``tries``
     catalog lines that gain most on the voxels the others leave, where that covers more ``weight``; at most
@@ -461,7 +481,7 @@ def swap_face(face: np.ndarray, weight: np.ndarray, n: int, catalog, tries: int,
         for i in range(len(face)):
             w = left_by_others(weight, cells, i)
             current = float(w[cells[i]].sum())
-            for c in np.argsort(-(masks @ w), kind="stable")[:tries]:
+            for c in highest(masks @ w, tries):
                 line, gain = climb(tuple(int(v) for v in fibers[c]), w, n)
                 if gain > current + 1e-9:
                     face[i], cells[i], current, changed = line, _cells(line, n), gain, True

@@ -16,10 +16,12 @@ from optim.inverse import RESTARTS, MaskStarts, default_decodes
 from optim.masks import (
     Features,
     MaskConfig,
+    _cells,
     decode,
     ensemble,
     fields,
     fit_default,
+    highest,
     line_catalog,
     load_masks,
     scales,
@@ -141,6 +143,19 @@ def test_swaps_take_a_decode_of_a_designs_own_map_nearer_the_design_than_the_fit
     assert np.mean(overlap["swaps"]) > np.mean(overlap["fit"]) + 0.02, overlap
     np.testing.assert_array_equal(decode(maps[0].astype(float), k, catalog, 0.5, inert, fit=True, swaps=0),
                                   decode(maps[0].astype(float), k, catalog, 0.5, inert, fit=True))
+
+
+def test_the_swaps_shortcuts_agree_with_a_full_sort_and_the_fibers_own_masks():
+    # The swaps rank the whole catalog and rasterize tens of thousands of lines a decode; their shortcuts
+    # must pick what a stable sort would, ties in index order, and the voxels fiber_mask draws.
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        scores = rng.integers(0, 4, rng.integers(1, 40)).astype(float) if trial % 2 else rng.random(30)
+        count = int(rng.integers(1, 12))
+        np.testing.assert_array_equal(highest(scores, count), np.argsort(-scores, kind="stable")[:count])
+    for fiber in rng.integers(0, 50, size=(200, 4)):
+        fiber = tuple(int(v) for v in fiber)
+        np.testing.assert_array_equal(_cells(fiber, 50), np.flatnonzero(fiber_mask(fiber, 50)))
 
 
 def test_a_start_on_the_papers_sheet_fits_its_decodes_unless_told(tmp_path):
