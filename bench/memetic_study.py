@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from optim.evaluate import genome_to_pattern  # noqa: E402
 from optim.ga import random_genomes  # noqa: E402
-from optim.inverse import RESTARTS, MaskStarts  # noqa: E402
+from optim.inverse import RESTARTS, SWAPS, MaskStarts  # noqa: E402
 from optim.lockstep import call_all, generation, start_groups, worker_count  # noqa: E402
 from optim.memetic import MemeticConfig  # noqa: E402
 from sim import RelaxConfig, SheetSpec, simulate  # noqa: E402
@@ -128,7 +128,7 @@ def main():
         fit = fields.pop("fit_lines", None)  # and the decodes fitted off the catalog's lattice (None: by n)
         symmetric = fields.pop("symmetric", True)  # and decoded from the symmetric images' maps
         together = fields.pop("ensemble", False)  # and read from every net given, or the first alone
-        swaps = fields.pop("swaps", 0)  # and each fitted decode's fibers swapped (masks.swap_face; 0: not)
+        swaps = fields.pop("swaps", SWAPS)  # and each fitted decode's fibers swapped (masks.swap_face; 0: not)
         if together and not args.also:
             raise SystemExit(f"error: variant {vname} asks for an ensemble without --also")
         also = tuple(args.also) if together else ()

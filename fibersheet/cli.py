@@ -183,6 +183,8 @@ def cmd_evolve(args) -> int:
         raise ValueError("--masks and --decodes apply to --method memetic only")
     if args.decodes is not None and args.masks is None:
         raise ValueError("--decodes needs --masks: the mask net whose decodes start the search")
+    if args.decode_swaps is not None and args.masks is None:
+        raise ValueError("--decode-swaps needs --masks: the mask net whose decodes start the search")
     extra = dict(swap=0.0, polish=0.5) if args.no_swaps else {}
     if args.shift is not None:
         extra["shift"] = args.shift
@@ -194,11 +196,12 @@ def cmd_evolve(args) -> int:
     device = _device(args.device)
     starts = None
     if args.masks is not None:
-        from optim.inverse import MaskStarts, default_decodes
+        from optim.inverse import SWAPS, MaskStarts, default_decodes
 
         population = method.config.population
         decodes = default_decodes(population) if args.decodes is None else args.decodes
-        starts = MaskStarts(args.masks, decodes, args.seed)
+        swaps = SWAPS if args.decode_swaps is None else args.decode_swaps
+        starts = MaskStarts(args.masks, decodes, args.seed, swaps=swaps)
         starts.check(spec.diameter_voxels, k, population)
     # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
     budget = None if args.budget is None else args.budget * method.config.trials
@@ -584,6 +587,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "lead its first restarts")
     e.add_argument("--decodes", type=int,
                    help="with --masks: the decodes in the first generation (default half of it, at most 24)")
+    e.add_argument("--decode-swaps", type=int,
+                   help="with --masks: catalog lines tried in each decoded fiber's place where the decodes are "
+                        "fitted off the catalog's lattice, as on the paper's sheet (default 8; 0: none)")
     e.add_argument("--budget", type=int, help="simulated sheets per trial: stop before a generation would take "
                                              "a trial past this many (default: no limit)")
     e.add_argument("--target", default="saddle", help="saddle, monkey_saddle, or PATH.npy (n x n heights, metres)")

@@ -109,6 +109,11 @@ def default_decodes(population: int) -> int:
 # restarts at most three times (after generations 13, 26 and 39).
 RESTARTS = 3
 
+# Catalog lines tried in each fitted decode's fibers' place (masks.swap_face): on the paper's sheet they took
+# the search to 1.18 % from 2.22 % at 2,400 sheets over 18 reachable targets (bench/NOTES.md, "Swap passes
+# in the decode"). They apply where the decodes are fitted (masks.fit_default) and cost about 0.6 s a decode.
+SWAPS = 8
+
 
 def file_sha256(path) -> str:
     """A file's sha256, hex: a net file is rewritten after every epoch of its training, and a resumed run or
@@ -154,7 +159,7 @@ class MaskStarts:
     fit_lines: bool | None = None  # the decodes fitted off the catalog's lattice (None: masks.fit_default)
     symmetric: bool = True  # the decodes of the symmetric images' mean map and of each image's own
     also: tuple[Path, ...] = ()  # more nets for the sheet, read with the first as one ensemble
-    swaps: int = 0  # catalog lines tried in each fitted fiber's place (masks.swap_face; 0: none)
+    swaps: int = SWAPS  # catalog lines tried in each fitted fiber's place (masks.swap_face; 0: none)
 
     @cached_property
     def designer(self) -> MaskDesigner:
@@ -175,7 +180,7 @@ class MaskStarts:
         if not isinstance(self.count, int) or not 1 <= self.count <= population:
             raise ValueError(f"--decodes must be 1 to the population ({population}), got {self.count!r}")
         if not isinstance(self.swaps, int) or self.swaps < 0:
-            raise ValueError(f"the decodes' swaps must be a count of catalog lines (0: none), got {self.swaps!r}")
+            raise ValueError(f"--decode-swaps must be a count of catalog lines (0: none), got {self.swaps!r}")
         if not isinstance(self.restarts, int) or self.restarts < 0:
             raise ValueError(f"the restarts' decodes must be a count of restarts (0: none), got {self.restarts!r}")
 
@@ -208,9 +213,9 @@ class MaskStarts:
         return first, np.stack(new)[slots].reshape(self.restarts, self.count, *every.shape[1:])
 
     def to_dict(self) -> dict:
+        fit = fit_default(self.designer.n) if self.fit_lines is None else self.fit_lines
         return {"masks": str(Path(self.path).resolve()), "decodes": self.count, "seed": self.seed,
-                "sha256": self.sha256, "restarts": self.restarts,
-                "fit_lines": fit_default(self.designer.n) if self.fit_lines is None else self.fit_lines,
-                "symmetric": self.symmetric,
+                "sha256": self.sha256, "restarts": self.restarts, "fit_lines": fit, "symmetric": self.symmetric,
+                "swaps": self.swaps if fit else 0,  # the swaps act on fitted decodes alone
                 **({"also": [str(Path(p).resolve()) for p in self.also],
                     "also_sha256": [file_sha256(p) for p in self.also]} if self.also else {})}

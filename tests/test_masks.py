@@ -5,6 +5,7 @@ design from its fiber maps, a net that learns demonstrated designs, exact resume
 import hashlib
 import json
 import shutil
+from inspect import signature
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ import torch
 
 from optim.evaluate import genome_to_pattern
 from optim.imitation import canonical, symmetries
-from optim.inverse import RESTARTS, MaskStarts, default_decodes
+from optim.inverse import RESTARTS, SWAPS, MaskStarts, default_decodes
 from optim.masks import (
     Features,
     MaskConfig,
@@ -174,10 +175,19 @@ def test_a_start_on_the_papers_sheet_fits_its_decodes_unless_told(tmp_path):
     for s in (starts, plain, designer):
         (s if s is designer else s.designer).maps = lambda targets: np.broadcast_to(sure, (8, *sure.shape))
     assert starts.to_dict()["fit_lines"] is True and plain.to_dict()["fit_lines"] is False
+    # The fitted decodes are swapped unless told; the swaps act on fitted decodes alone.
+    assert starts.to_dict()["swaps"] == SWAPS > 0 and plain.to_dict()["swaps"] == 0
     assert starts(tops[0])[0, 0, 0].tolist() == [3, 7, 44, 30]
     assert plain(tops[0])[0, 0, 0].tolist() != [3, 7, 44, 30]
-    np.testing.assert_array_equal(starts(tops[0]), designer.designs(tops[0], 1, 0, fit=True))
-    np.testing.assert_array_equal(plain(tops[0]), designer.designs(tops[0], 1, 0, fit=False))
+    asked, designs = [], designer.designs
+    designer.designs = lambda *a, **kw: asked.append(signature(designs).bind(*a, **kw).arguments) or designs(*a, **kw)
+    starts.__dict__["designer"] = designer  # the cached net, so that the call it makes is seen
+    np.testing.assert_array_equal(starts(tops[0]), designs(tops[0], 1, 0, fit=True, swaps=SWAPS))
+    np.testing.assert_array_equal(plain(tops[0]), designs(tops[0], 1, 0, fit=False))
+    off = MaskStarts(path, 1, 0, restarts=0, swaps=0)
+    off.__dict__["designer"] = designer
+    np.testing.assert_array_equal(off(tops[0]), designs(tops[0], 1, 0, fit=True))
+    assert [a["swaps"] for a in asked] == [SWAPS, 0] and off.to_dict()["swaps"] == 0
 
 
 @pytest.fixture(scope="module")
@@ -351,7 +361,7 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     starts = json.loads((out / "config.json").read_text())["starts"]
     assert starts == {"masks": str(learned[1].resolve()), "decodes": 4, "seed": 0,
                       "sha256": hashlib.sha256(learned[1].read_bytes()).hexdigest(), "restarts": RESTARTS,
-                      "fit_lines": False, "symmetric": True}
+                      "fit_lines": False, "symmetric": True, "swaps": 0}
     # One draw gives the first generation's decodes, those of a start without restarts, and then the
     # restarts' further decodes: only new sheets, each at most once before the slots left repeat them.
     # A shape the net never saw, so that its noisy decodes differ (of its own shapes it decodes little else).
@@ -399,6 +409,9 @@ def test_evolve_masks_bad_input_is_a_clear_error(learned, tmp_path, capsys):
                           (["--masks", str(learned[1]), "--population", "8", "--decodes", "9"],
                            "--decodes must be 1 to the population (8)"),
                           (["--decodes", "3"], "--decodes needs --masks"),
+                          (["--decode-swaps", "8"], "--decode-swaps needs --masks"),
+                          (["--masks", str(learned[1]), "--decode-swaps", "-1"],
+                           "--decode-swaps must be a count of catalog lines (0: none), got -1"),
                           (["--masks", str(learned[1]), "--method", "ga"], "apply to --method memetic only")):
         assert main([*base, *args]) == 2, args
         err = capsys.readouterr().err
@@ -461,7 +474,7 @@ def test_compare_runs_the_memetic_search_from_the_nets_decodes_beside_it(learned
     assert json.loads((cell / "config.json").read_text())["starts"] == {"masks": str(net.resolve()), "decodes": 12,
                                                                          "seed": 0, "sha256": digest,
                                                                          "restarts": RESTARTS, "fit_lines": False,
-                                                                         "symmetric": True}
+                                                                         "symmetric": True, "swaps": 0}
     assert json.loads((out / "grid.json").read_text())["masks_sha256"] == digest
     assert "starts" not in json.loads((out / "target" / "memetic" / "config.json").read_text())
     assert json.loads((cell / "config.json").read_text())["search"]["patience_on"] == "restart"
