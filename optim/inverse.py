@@ -111,7 +111,7 @@ RESTARTS = 3
 
 # Catalog lines tried in each fitted decode's fibers' place (masks.swap_face): on the paper's sheet they took
 # the search to 1.18 % from 2.22 % at 2,400 sheets over 18 reachable targets (bench/NOTES.md, "Swap passes
-# in the decode"). They apply where the decodes are fitted (masks.fit_default) and cost about 0.6 s a decode.
+# in the decode"). They apply where the decodes are fitted (masks.fit_default) and cost about 0.4 s a decode.
 SWAPS = 8
 
 
