@@ -210,8 +210,9 @@ def evolve(out: Path, target, method, spec: SheetSpec = SheetSpec(), relax: Rela
             hint = ("; this version scores a user's target with the offset and tilt between sheet and target "
                     "removed, so a run begun before it cannot go on: start a new one") if "scoring" in diff else ""
             if "starts" in diff:
-                hint += ("; the run began from another mask net, other decodes or another version of the net's "
-                         "file (its sha256; a training that goes on rewrites it)")
+                hint += ("; the run began from another mask net, other decodes, other swaps of "
+                         "them (--decode-swaps; runs before the swaps' default did not record them) or another "
+                         "version of the net's file (its sha256; a training that goes on rewrites it)")
             raise RunError(f"{out}: --resume with different settings ({', '.join(diff)}) than the run was started "
                            f"with{hint}")
     elif out.exists() and any(p.name != CELL_FILE for p in out.iterdir()):
