@@ -537,7 +537,7 @@ def cmd_compare(args) -> int:
     try:
         result = compare(args.out, args.targets.split(","), args.methods.split(","), budget, seeds, population,
                          sheet_spec(args, 15 if args.quick else 50), RelaxConfig(), device, ray=ray,
-                         masks=args.masks, decodes=args.decodes)
+                         masks=args.masks, decodes=args.decodes, decode_swaps=args.decode_swaps)
     except KeyboardInterrupt:
         print(f"interrupted: the finished cells and the others' checkpoints are kept in {args.out}/; rerun the "
               "same command to continue", file=sys.stderr)
@@ -786,7 +786,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "memetic-masks, the memetic search from a learned start")
     cp.add_argument("--decodes", type=int,
                     help="with --masks: memetic-masks' decodes in its first generation (default half of it, at "
-                         "most 12)")
+                         "most 24)")
+    cp.add_argument("--decode-swaps", type=int,
+                    help="with --masks: catalog lines tried in each decoded fiber's place where the decodes are "
+                         "fitted off the catalog's lattice, as on the paper's sheet (default 8; 0: none)")
     cp.add_argument("--seeds", type=int, help="seeds per method (default 3, --quick 2)")
     add_sheet_options(cp, "50, --quick 15")
     cp.add_argument("--device", default="cpu", help=DEVICE_HELP)

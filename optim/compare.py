@@ -81,15 +81,15 @@ class Reporter:
 
 def compare(out: Path, targets, methods, budget: int, seeds: int, population: int | None = None, spec=SheetSpec(),
             relax=RelaxConfig(), device="cpu", progress=True, ray=None, masks=None,
-            decodes: int | None = None) -> Comparison:
+            decodes: int | None = None, decode_swaps: int | None = None) -> Comparison:
     """Run (or continue) the comparison in ``out``; ``ray``: None to run the cells here one after another,
     or an ``optim.cluster.RayOptions`` to run a cell per seed as Ray tasks (on a rerun, the cells are
-    those the folder was started with); ``masks``, ``decodes``: the mask net that starts method
-    memetic-masks, and how many of its decodes."""
+    those the folder was started with); ``masks``, ``decodes``, ``decode_swaps``: the mask net that starts
+    method memetic-masks, how many of its decodes, and their swaps (``GridSettings``)."""
     started = time.perf_counter()
     out = Path(out).resolve()
     asked = make_settings(targets, methods, budget, seeds, population, spec, relax, per_seed=ray is not None,
-                          masks=masks, decodes=decodes)
+                          masks=masks, decodes=decodes, decode_swaps=decode_swaps)
     if ray is None:
         session = nullcontext()
     else:

@@ -54,7 +54,8 @@ class GridSettings:
     budget: simulated sheets per seed. population: None for each method's own (POPULATION), else the GA's
     population, the others' scaled alike. per_seed: a cell per seed, else one per target and method.
     masks: the mask net (an absolute path) that starts method memetic-masks, and masks_sha256 its file's
-    digest; decodes: how many of its decodes (None: ``optim.inverse.default_decodes``).
+    digest; decodes: how many of its decodes (None: ``optim.inverse.default_decodes``); decode_swaps: the
+    catalog lines tried in each fitted decode's fibers' place (None: ``optim.inverse.SWAPS``).
     """
 
     targets: tuple[str, ...]
@@ -68,12 +69,13 @@ class GridSettings:
     masks: str | None = None
     masks_sha256: str | None = None
     decodes: int | None = None
+    decode_swaps: int | None = None
 
     def to_dict(self) -> dict:
         return {"targets": list(self.targets), "methods": list(self.methods), "budget": self.budget,
                 "seeds": self.seeds, "population": self.population, "sheet": self.spec.to_dict(),
                 "relax": self.relax.to_dict(), "per_seed": self.per_seed, "masks": self.masks,
-                "masks_sha256": self.masks_sha256, "decodes": self.decodes}
+                "masks_sha256": self.masks_sha256, "decodes": self.decodes, "decode_swaps": self.decode_swaps}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,10 +99,11 @@ class Cell:
 def mask_starts(settings: GridSettings, k: int, population: int):
     """The ``MaskStarts`` of method memetic-masks for a target of ``k`` fibers a face, checked against the
     sheet, ``k`` and the population; the same decodes (seed 0) for every seed, in either layout."""
-    from .inverse import MaskStarts, default_decodes
+    from .inverse import SWAPS, MaskStarts, default_decodes
 
     decodes = default_decodes(population) if settings.decodes is None else settings.decodes
-    starts = MaskStarts(Path(settings.masks), decodes, 0)
+    swaps = SWAPS if settings.decode_swaps is None else settings.decode_swaps
+    starts = MaskStarts(Path(settings.masks), decodes, 0, swaps=swaps)
     starts.check(settings.spec.diameter_voxels, k, population)
     if settings.masks_sha256 is not None and starts.sha256 != settings.masks_sha256:
         raise GridError(f"the mask net {settings.masks} has changed since this comparison began (another "
@@ -140,7 +143,8 @@ def search_size(method: str, settings: GridSettings) -> tuple[int, int]:
 
 def make_settings(targets, methods, budget: int, seeds: int, population: int | None = None,
                   spec: SheetSpec = SheetSpec(), relax: RelaxConfig = RelaxConfig(),
-                  per_seed: bool = False, masks=None, decodes: int | None = None) -> GridSettings:
+                  per_seed: bool = False, masks=None, decodes: int | None = None,
+                  decode_swaps: int | None = None) -> GridSettings:
     """The grid's settings, checked before any cell runs, so that a mistake every cell would make stops
     the comparison at once: unknown methods or targets, a budget below a generation, a missing extra, a
     mask net that does not fit the sheet or a target's fiber count."""
@@ -151,6 +155,8 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
         raise GridError("--masks starts method memetic-masks only: add memetic-masks to --methods")
     if decodes is not None and masks is None:
         raise GridError("--decodes needs --masks: the mask net whose decodes start memetic-masks")
+    if decode_swaps is not None and masks is None:
+        raise GridError("--decode-swaps needs --masks: the mask net whose decodes start memetic-masks")
     if not isinstance(seeds, int) or seeds < 1:
         raise GridError(f"seeds must be a positive integer, got {seeds!r}")
     if not isinstance(budget, int) or budget < 1:
@@ -172,7 +178,8 @@ def make_settings(targets, methods, budget: int, seeds: int, population: int | N
         raise GridError(f"targets {twice} would share a folder (two .npy files of one name); rename one")
     settings = GridSettings(targets=tuple(resolved), methods=tuple(methods), budget=budget, seeds=seeds,
                             population=population, spec=spec, relax=relax, per_seed=per_seed,
-                            masks=None if masks is None else str(Path(masks).resolve()), decodes=decodes)
+                            masks=None if masks is None else str(Path(masks).resolve()), decodes=decodes,
+                            decode_swaps=decode_swaps)
     for m in methods:
         if m == "ppo":
             try:
