@@ -197,6 +197,8 @@ def report(run_dirs, seed: int = 0) -> str:
             how = f"population {s['population']}, {ran} generation{'' if ran == 1 else 's'}{planned}"
             if info.get("starts"):
                 how += f", started from {info['starts']['decodes']} decodes of a mask net"
+                if info["starts"].get("swaps"):
+                    how += f" (each fitted and swapped, {info['starts']['swaps']} lines a fiber)"
                 if info["starts"].get("restarts"):
                     how += f" (and its first {info['starts']['restarts']} restarts from more)"
         else:

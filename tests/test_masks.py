@@ -381,6 +381,15 @@ def test_evolve_masks_starts_the_search_from_the_nets_decodes(demos, learned, tm
     assert main(["report", str(out), "--out", str(report)]) == 0
     assert "population 8, 1 generation (of 8 planned; stopped at an exact match of the target), started from 4 " \
            f"decodes of a mask net (and its first {RESTARTS} restarts from more)" in report.read_text()
+    # On the paper's sheet the decodes are fitted and swapped, and the report says so (the run's record of
+    # them, as a 50-voxel run writes it; simulating one costs minutes here).
+    config = json.loads((out / "config.json").read_text())
+    config["starts"]["swaps"] = SWAPS
+    swapped = tmp_path / "swapped"
+    shutil.copytree(out, swapped)
+    (swapped / "config.json").write_text(json.dumps(config))
+    assert main(["report", str(swapped), "--out", str(report)]) == 0
+    assert f"decodes of a mask net (each fitted and swapped, {SWAPS} lines a fiber)" in report.read_text()
     paper_run = {"search": {"method": "memetic", "population": 48, "generations": 50, "trials": 3,
                             "fibers_per_face": 5}, "spec": SheetSpec(), "target": "saddle",
                  "starts": {"decodes": 12, "masks": "m.pt"}}
