@@ -196,12 +196,10 @@ def cmd_evolve(args) -> int:
     device = _device(args.device)
     starts = None
     if args.masks is not None:
-        from optim.inverse import SWAPS, MaskStarts, default_decodes
+        from optim.inverse import asked_starts
 
         population = method.config.population
-        decodes = default_decodes(population) if args.decodes is None else args.decodes
-        swaps = SWAPS if args.decode_swaps is None else args.decode_swaps
-        starts = MaskStarts(args.masks, decodes, args.seed, swaps=swaps)
+        starts = asked_starts(args.masks, population, args.seed, args.decodes, args.decode_swaps)
         starts.check(spec.diameter_voxels, k, population)
     # --budget is per trial, as compare's and train's are per seed; evolve() takes the total over trials.
     budget = None if args.budget is None else args.budget * method.config.trials

@@ -99,11 +99,9 @@ class Cell:
 def mask_starts(settings: GridSettings, k: int, population: int):
     """The ``MaskStarts`` of method memetic-masks for a target of ``k`` fibers a face, checked against the
     sheet, ``k`` and the population; the same decodes (seed 0) for every seed, in either layout."""
-    from .inverse import SWAPS, MaskStarts, default_decodes
+    from .inverse import asked_starts
 
-    decodes = default_decodes(population) if settings.decodes is None else settings.decodes
-    swaps = SWAPS if settings.decode_swaps is None else settings.decode_swaps
-    starts = MaskStarts(Path(settings.masks), decodes, 0, swaps=swaps)
+    starts = asked_starts(settings.masks, population, 0, settings.decodes, settings.decode_swaps)
     starts.check(settings.spec.diameter_voxels, k, population)
     if settings.masks_sha256 is not None and starts.sha256 != settings.masks_sha256:
         raise GridError(f"the mask net {settings.masks} has changed since this comparison began (another "

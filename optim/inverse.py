@@ -219,3 +219,11 @@ class MaskStarts:
                 "swaps": self.swaps if fit else 0,  # the swaps act on fitted decodes alone
                 **({"also": [str(Path(p).resolve()) for p in self.also],
                     "also_sha256": [file_sha256(p) for p in self.also]} if self.also else {})}
+
+
+def asked_starts(path, population: int, seed: int, decodes: int | None = None,
+                 swaps: int | None = None) -> MaskStarts:
+    """The ``MaskStarts`` that evolve and compare ask for: ``decodes`` (None: ``default_decodes`` of the
+    population) and ``swaps`` (None: SWAPS) of the net at ``path``, not yet checked against the sheet."""
+    return MaskStarts(Path(path), default_decodes(population) if decodes is None else decodes, seed,
+                      swaps=SWAPS if swaps is None else swaps)
